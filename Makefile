@@ -1,0 +1,40 @@
+# AgilePE: `make demo` and `make test` work on a fresh machine with python3 and make.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+.PHONY: demo test test-slow lint format bench lock clean
+
+$(STAMP): pyproject.toml requirements.lock
+	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "AgilePE needs Python >= 3.11 (found " + sys.version.split()[0] + ")")'
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.lock
+	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps -e .
+	@touch $(STAMP)
+
+demo: $(STAMP)  ## the main job on its built-in default
+	$(VENV)/bin/agilepe demo
+
+test: $(STAMP)  ## the test suite, without the slow learning runs
+	$(PY) -m pytest -m "not slow" -q
+
+test-slow: $(STAMP)  ## only the slow learning runs
+	$(PY) -m pytest -m slow -q
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check src tests benchmarks
+	$(VENV)/bin/ruff format --check src tests benchmarks
+
+format: $(STAMP)
+	$(VENV)/bin/ruff format src tests benchmarks
+	$(VENV)/bin/ruff check --fix src tests benchmarks
+
+bench: $(STAMP)  ## throughput benchmarks (print tables; see benchmarks/)
+	$(PY) benchmarks/sim_throughput.py
+
+lock: $(STAMP)  ## re-pin requirements.lock from the current environment
+	$(PY) -m pip freeze --exclude-editable | grep -v '^agilepe' > requirements.lock.new && mv requirements.lock.new requirements.lock
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis

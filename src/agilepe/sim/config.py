@@ -1,0 +1,85 @@
+"""Configuration of the flight simulator: integration, command limits, actuator, randomization."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from agilepe.config import ConfigError, Validated, bounded, nested
+
+G = 9.81
+
+
+@dataclass(frozen=True)
+class ActuatorConfig(Validated):
+    """Nominal actuator response (the paper's ResponseTool): pure delay, then smoothing."""
+
+    enabled: bool = True
+    """Model the actuator; when false the applied command equals the commanded one at once."""
+    thrust_delay: float = bounded(0.045, 0.0, 0.5)
+    """Nominal thrust response delay τ_T (s), a sliding-window (pure) delay."""
+    rate_delay: float = bounded(0.030, 0.0, 0.5)
+    """Nominal body-rate response delay τ_ω (s)."""
+    smoothing: float = bounded(0.0064, 0.0, 1.0)
+    """First-order smoothing time constant λ (s) after the delay; 0 disables it."""
+
+
+@dataclass(frozen=True)
+class RandomizationConfig(Validated):
+    """Per-episode domain randomization ranges (uniform, symmetric around nominal)."""
+
+    enabled: bool = True
+    """Sample per-episode parameters; when false every drone runs the nominal model."""
+    thrust_gain_error: float = bounded(0.10, 0.0, 0.9)
+    """Multiplicative thrust gain error: gain ∈ [1 − e, 1 + e]."""
+    rate_gain_error: float = bounded(0.30, 0.0, 0.9)
+    """Multiplicative body-rate gain error, sampled per axis: gain ∈ [1 − e, 1 + e]."""
+    thrust_delay_jitter: float = bounded(0.30, 0.0, 0.9)
+    """Relative jitter of the thrust delay: τ_T ∈ [τ(1 − j), τ(1 + j)]."""
+    rate_delay_jitter: float = bounded(0.20, 0.0, 0.9)
+    """Relative jitter of the body-rate delay."""
+    thrust_scale_error: float = bounded(0.10, 0.0, 0.5)
+    """Thrust-to-weight (inverse mass) scale error: applied thrust × s, s ∈ [1 − e, 1 + e]."""
+    drag_range: tuple[float, float] = bounded((0.0, 0.3), 0.0, 10.0)
+    """Range of the linear drag coefficient D (1/s), sampled per world axis; nominal is 0."""
+
+    def check(self) -> None:
+        """Cross-field rule: the drag range is ordered."""
+        if self.drag_range[0] > self.drag_range[1]:
+            raise ConfigError(f"drag_range = {self.drag_range!r} must satisfy low <= high")
+
+
+@dataclass(frozen=True)
+class SimConfig(Validated):
+    """Kinematic CTBR simulator: time steps, gravity, command limits, actuator, randomization."""
+
+    control_dt: float = bounded(0.016, 1e-4, 1.0)
+    """Control step Δt (s): one policy action per step (60 Hz in the paper)."""
+    substeps: int = bounded(10, 1, 1000)
+    """RK4 sub-steps per control step (dt = control_dt / substeps)."""
+    gravity: float = bounded(G, 0.0, 100.0)
+    """Gravitational acceleration g (m/s²), along world −z."""
+    thrust_min: float = bounded(0.0, 0.0, 200.0)
+    """Smallest mass-normalized collective thrust T_min (m/s²)."""
+    thrust_max: float = bounded(2.5 * G, 0.0, 200.0, lo_open=True)
+    """Largest mass-normalized collective thrust T_max (m/s²)."""
+    rate_max: tuple[float, float, float] = bounded(
+        (math.pi, math.pi, math.pi), 0.0, 50.0, lo_open=True
+    )
+    """Body-rate limits ω_max (rad/s) for roll, pitch, yaw."""
+    actuator: ActuatorConfig = nested(ActuatorConfig)
+    """Actuator response model."""
+    randomization: RandomizationConfig = nested(RandomizationConfig)
+    """Domain randomization ranges."""
+
+    def check(self) -> None:
+        """Cross-field rule: thrust limits are ordered."""
+        if self.thrust_min >= self.thrust_max:
+            raise ConfigError(
+                f"thrust_min = {self.thrust_min} must be below thrust_max = {self.thrust_max}"
+            )
+
+    @property
+    def sub_dt(self) -> float:
+        """RK4 sub-step dt (s)."""
+        return self.control_dt / self.substeps

@@ -1,0 +1,150 @@
+"""Scripted CTBR test flights (hover, thrust step, roll flip, yaw spin) and their measurements."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from agilepe.sim import drone
+from agilepe.sim import quaternion as Q
+from agilepe.sim.config import SimConfig
+
+MANEUVERS = ("hover", "thrust step", "roll flip", "yaw spin")
+"""The scripted flights, one drone each."""
+
+
+@dataclass(frozen=True)
+class FlightLog:
+    """Recorded flight of a batch of drones under scripted commands."""
+
+    names: tuple[str, ...]
+    """Maneuver flown by each drone."""
+    t: np.ndarray
+    """Control-step times (K+1,), s, starting at 0."""
+    pos: np.ndarray
+    """Positions (K+1, D, 3)."""
+    quat: np.ndarray
+    """Attitudes (K+1, D, 4)."""
+    commands: np.ndarray
+    """Commanded [T, ω] (K, D, 4)."""
+    applied: np.ndarray
+    """Applied [T·s, ω] per sub-step (K·n, D, 4)."""
+    sub_dt: float
+    """Sub-step length, s."""
+    params: dict
+    """Each drone's sampled parameters in physical units."""
+
+
+def command_at(t: float, cfg: SimConfig, hover_thrust: np.ndarray) -> np.ndarray:
+    """The [T, ωx, ωy, ωz] command of each scripted maneuver at time t (s); (4, 4)."""
+    wmax = np.asarray(cfg.rate_max)
+    g = hover_thrust
+    cmd = np.zeros((4, 4), np.float32)
+    cmd[:, 0] = g
+    # thrust step: +50 % thrust for 0.3 s, starting at 0.5 s.
+    if 0.5 <= t < 0.8:
+        cmd[1, 0] = 1.5 * g[1]
+    # roll flip: one full turn about body x at the roll-rate limit, with full thrust.
+    flip = 2 * math.pi / wmax[0]
+    if 0.5 <= t < 0.5 + flip:
+        cmd[2, 0] = cfg.thrust_max
+        cmd[2, 1] = wmax[0]
+    # yaw spin: one full turn about body z at the yaw-rate limit.
+    spin = 2 * math.pi / wmax[2]
+    if 0.5 <= t < 0.5 + spin:
+        cmd[3, 3] = wmax[2]
+    return cmd
+
+
+def fly(cfg: SimConfig, duration: float = 3.0, seed: int = 0, strength: float = 1.0) -> FlightLog:
+    """Fly the four scripted maneuvers side by side and record everything."""
+    d = len(MANEUVERS)
+    start = jnp.array([[x, 0.0, 1.5] for x in np.linspace(-1.5, 1.5, d)], jnp.float32)
+    state = drone.reset(jax.random.PRNGKey(seed), cfg, start, Q.identity((d,)), strength=strength)
+    hover = np.asarray(cfg.gravity / (state.params.thrust_scale * state.params.thrust_gain))
+    step = jax.jit(lambda s, c: drone.applied_response(s, c[:, 0], c[:, 1:], cfg))
+    steps = int(round(duration / cfg.control_dt))
+    pos, quat, cmds, applied = [np.asarray(state.pos)], [np.asarray(state.quat)], [], []
+    for k in range(steps):
+        c = command_at(k * cfg.control_dt, cfg, hover)
+        state, u = step(state, jnp.asarray(c))
+        pos.append(np.asarray(state.pos))
+        quat.append(np.asarray(state.quat))
+        cmds.append(c)
+        applied.append(np.asarray(u))
+    from agilepe.sim.randomization import describe
+
+    return FlightLog(
+        names=MANEUVERS,
+        t=np.arange(steps + 1) * cfg.control_dt,
+        pos=np.stack(pos),
+        quat=np.stack(quat),
+        commands=np.stack(cmds),
+        applied=np.concatenate(applied),
+        sub_dt=cfg.sub_dt,
+        params={k: np.asarray(v) for k, v in describe(state.params, cfg).items()},
+    )
+
+
+def response_delay(cmd: np.ndarray, applied: np.ndarray, substeps: int, sub_dt: float) -> float:
+    """Seconds from the first change of a command (per control step) to the first applied change.
+
+    `cmd` is (K,) commanded values, `applied` (K·n,) applied values; NaN if nothing changed.
+    """
+    changed = np.nonzero(np.abs(np.diff(cmd)) > 1e-6)[0]
+    if len(changed) == 0:
+        return float("nan")
+    onset = (changed[0] + 1) * substeps
+    base = applied[onset - 1]
+    scale = abs(cmd[changed[0] + 1] - cmd[changed[0]])
+    moved = np.nonzero(np.abs(applied[onset:] - base) > 1e-3 * scale)[0]
+    return float("nan") if len(moved) == 0 else float(moved[0] * sub_dt)
+
+
+def time_constant(cmd: np.ndarray, applied: np.ndarray, substeps: int, sub_dt: float) -> float:
+    """Seconds from the applied response's start to 63.2 % of a command step (the smoothing λ)."""
+    changed = np.nonzero(np.abs(np.diff(cmd)) > 1e-6)[0]
+    if len(changed) == 0:
+        return float("nan")
+    onset = (changed[0] + 1) * substeps
+    a0, target = applied[onset - 1], applied[onset - 1] * cmd[changed[0] + 1] / cmd[changed[0]]
+    frac = (applied[onset:] - a0) / (target - a0)
+    start = np.nonzero(frac > 1e-3)[0]
+    reach = np.nonzero(frac >= 1 - math.exp(-1))[0]
+    if len(start) == 0 or len(reach) == 0:
+        return float("nan")
+    # Sub-step k's value is sampled at its end; the filter starts one sub-step before.
+    return float((reach[0] - start[0] + 1) * sub_dt)
+
+
+def summary(log: FlightLog, cfg: SimConfig) -> list[dict]:
+    """One row of measurements per maneuver."""
+    n = cfg.substeps
+    rows = []
+    for i, name in enumerate(log.names):
+        drift = float(np.max(np.linalg.norm(log.pos[:, i] - log.pos[0, i], axis=-1)))
+        q_end = log.quat[-1, i]
+        tilt = float(
+            np.degrees(2 * np.arccos(np.clip(np.sqrt(q_end[0] ** 2 + q_end[3] ** 2), 0, 1)))
+        )
+        row = {
+            "maneuver": name,
+            "max_displacement_m": drift,
+            "final_tilt_deg": tilt,
+            "final_yaw_deg": float(np.degrees(np.asarray(Q.yaw(jnp.asarray(q_end))))),
+        }
+        channel = {"thrust step": 0, "roll flip": 1, "yaw spin": 3}.get(name)
+        if channel is not None:
+            row["measured_delay_s"] = response_delay(
+                log.commands[:, i, channel], log.applied[:, i, channel], n, log.sub_dt
+            )
+        if name == "thrust step":
+            row["measured_smoothing_s"] = time_constant(
+                log.commands[:, i, 0], log.applied[:, i, 0], n, log.sub_dt
+            )
+        rows.append(row)
+    return rows
