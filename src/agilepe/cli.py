@@ -40,15 +40,15 @@ def cmd_demo(args: argparse.Namespace) -> int:
         f"{'randomized' if args.randomize else 'nominal'} dynamics"
     )
     table = Table(title=title)
-    for col in ("maneuver", "max displacement", "final tilt", "final yaw", "delay", "smoothing λ"):
+    for col in ("maneuver", "max displacement", "final tilt", "yaw turned", "delay", "smoothing λ"):
         table.add_column(col, justify="right")
     for r in rows:
-        fmt = lambda k, unit, scale=1.0: f"{r[k] * scale:.1f} {unit}" if k in r else "—"
+        fmt = lambda k, unit, scale=1.0, r=r: f"{r[k] * scale:.1f} {unit}" if k in r else "—"
         table.add_row(
             r["maneuver"],
             f"{r['max_displacement_m']:.2e} m",
             f"{r['final_tilt_deg']:.1f}°",
-            f"{r['final_yaw_deg']:.1f}°",
+            f"{r['yaw_turned_deg']:.1f}°",
             fmt("measured_delay_s", "ms", 1e3),
             fmt("measured_smoothing_s", "ms", 1e3),
         )

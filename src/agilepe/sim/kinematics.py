@@ -12,8 +12,6 @@ and return ordinary (…, 3) / (…, 4) arrays.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -99,22 +97,6 @@ def rk4_substep(
     return p, tuple(qi * inv_norm for qi in q), v
 
 
-def integrate_sequence(
-    p: Comps,
-    q: Comps,
-    v: Comps,
-    thrusts: Sequence[Array],
-    rates: Sequence[Comps],
-    h: float,
-    g: float,
-    drag: Comps | None = None,
-) -> tuple[Comps, Comps, Comps]:
-    """RK4 over len(thrusts) sub-steps, input i held during sub-step i (component form)."""
-    for thrust, w in zip(thrusts, rates):
-        p, q, v = rk4_substep(p, q, v, thrust, w, h, g, drag)
-    return p, q, v
-
-
 def integrate(state, thrust: Array, rates: Array, params: SimConfig, drag: Array | None = None):
     """Advance one control step Δt from the *applied* thrust and body rates.
 
@@ -131,16 +113,14 @@ def integrate(state, thrust: Array, rates: Array, params: SimConfig, drag: Array
       `params.control_dt / params.substeps`, inputs held constant, quaternion renormalized
       after every sub-step.
     """
-    n = params.substeps
-    w = split(rates)
-    p, q, v = integrate_sequence(
-        split(state.pos),
-        split(state.quat),
-        split(state.vel),
-        [thrust] * n,
-        [w] * n,
-        params.sub_dt,
-        params.gravity,
-        None if drag is None else split(jnp.broadcast_to(drag, state.vel.shape)),
-    )
+    thrust = jnp.asarray(thrust, state.vel.dtype)
+    w = split(jnp.asarray(rates, state.vel.dtype))
+    d = None if drag is None else split(jnp.broadcast_to(drag, state.vel.shape))
+
+    # A rolled loop: unrolled sub-steps let XLA duplicate work across fusions (see drone.py).
+    def substep(carry, _):
+        return rk4_substep(*carry, thrust, w, params.sub_dt, params.gravity, d), None
+
+    init = (split(state.pos), split(state.quat), split(state.vel))
+    (p, q, v), _ = jax.lax.scan(substep, init, None, length=params.substeps)
     return state.replace(pos=join(p), quat=join(q), vel=join(v))

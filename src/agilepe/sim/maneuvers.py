@@ -136,6 +136,9 @@ def summary(log: FlightLog, cfg: SimConfig) -> list[dict]:
             "max_displacement_m": drift,
             "final_tilt_deg": tilt,
             "final_yaw_deg": float(np.degrees(np.asarray(Q.yaw(jnp.asarray(q_end))))),
+            "yaw_turned_deg": float(
+                np.degrees(np.unwrap(np.asarray(Q.yaw(jnp.asarray(log.quat[:, i]))))[-1])
+            ),
         }
         channel = {"thrust step": 0, "roll flip": 1, "yaw spin": 3}.get(name)
         if channel is not None:

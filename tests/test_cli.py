@@ -1,0 +1,60 @@
+"""The `agilepe` command: help, demo measurements, clear errors."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from agilepe.cli import main
+
+
+def test_help_lists_subcommands():
+    out = subprocess.run(
+        [sys.executable, "-m", "agilepe", "--help"], capture_output=True, text=True, check=True
+    )
+    assert "demo" in out.stdout and "config" in out.stdout
+
+
+def test_demo_measures_configured_delays(capsys):
+    assert main(["demo", "--json", "--duration", "3"]) == 0
+    rows = {r["maneuver"]: r for r in json.loads(capsys.readouterr().out)["rows"]}
+    assert rows["hover"]["max_displacement_m"] < 1e-4
+    assert abs(rows["thrust step"]["measured_delay_s"] - 0.045) <= 0.0016
+    assert abs(rows["roll flip"]["measured_delay_s"] - 0.030) <= 0.0016
+    assert abs(rows["thrust step"]["measured_smoothing_s"] - 0.0064) <= 0.0016
+    assert abs(rows["yaw spin"]["yaw_turned_deg"] - 360.0) < 0.5  # one full turn at ω_max
+    assert rows["roll flip"]["final_tilt_deg"] < 0.5  # a full roll comes back level
+
+
+def test_demo_table_output(capsys):
+    assert main(["demo", "--duration", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "hover drift" in out and "thrust step" in out
+
+
+@pytest.mark.parametrize(
+    "argv,needle",
+    [
+        (
+            ["demo", "--set", "actuator.thrust_delay=2"],
+            "actuator.thrust_delay = 2.0 is out of range",
+        ),
+        (["demo", "--set", "substeps"], "must look like field.path=value"),
+        (["demo", "--duration", "-1"], "--duration must be > 0"),
+        (["config", "/nonexistent.yaml"], "config file not found"),
+    ],
+)
+def test_bad_input_gets_clear_error(argv, needle, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err
+
+
+def test_config_show_and_validate(tmp_path, capsys):
+    assert main(["config"]) == 0
+    assert "thrust_delay: 0.045" in capsys.readouterr().out
+    f = tmp_path / "c.yaml"
+    f.write_text("substeps: 5\n")
+    assert main(["config", str(f)]) == 0
+    assert "valid" in capsys.readouterr().out
