@@ -1,13 +1,8 @@
 """Shared test fixtures."""
 
-import os
+import pytest
 
-# Tests compare against float32 analytic solutions; keep XLA from reordering reductions differently.
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_enable_fast_math=false")
-
-import pytest  # noqa: E402
-
-from agilepe.sim.config import ActuatorConfig, RandomizationConfig, SimConfig  # noqa: E402
+from agilepe.sim.config import ActuatorConfig, RandomizationConfig, SimConfig
 
 
 @pytest.fixture

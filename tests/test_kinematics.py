@@ -95,32 +95,47 @@ def test_constant_roll_rate_matches_analytic_attitude_and_velocity(nominal_cfg):
     np.testing.assert_allclose(np.asarray(traj.vel[:, 2]), vz, atol=5e-5)
 
 
-def _coupled_error(substeps: int, ref):
+def _final_state_x64(substeps: int):
     cfg = SimConfig(control_dt=0.2, substeps=substeps)
-    s = at_rest((0.0, 0.0, 0.0), quat=Q.from_euler(0.3, -0.2, 0.5))
-    end, _ = fly_const(s, jnp.float32(12.0), jnp.array([3.0, -2.0, 4.0]), cfg, 10)
-    return float(
-        jnp.linalg.norm(end.pos - ref.pos)
-        + jnp.linalg.norm(end.vel - ref.vel)
-        + jnp.linalg.norm(end.quat - ref.quat)
+    s = sim.KinematicState(
+        pos=jnp.zeros(3, jnp.float64),
+        quat=Q.from_euler(0.3, -0.2, 0.5).astype(jnp.float64),
+        vel=jnp.zeros(3, jnp.float64),
     )
+    end, _ = fly_const(s, jnp.float64(12.0), jnp.array([3.0, -2.0, 4.0], jnp.float64), cfg, 10)
+    return end
 
 
 def test_rk4_global_error_is_fourth_order():
+    """Halving dt cuts the global error ~16×. In float64: the order is the scheme's, and
+    float32 round-off (~1e-6) would blur the finest of these errors."""
     with jax.enable_x64(True):
-        cfg_ref = SimConfig(control_dt=0.2, substeps=400)
-        s = sim.KinematicState(
-            pos=jnp.zeros(3, jnp.float64),
-            quat=Q.from_euler(0.3, -0.2, 0.5).astype(jnp.float64),
-            vel=jnp.zeros(3, jnp.float64),
-        )
-        ref, _ = fly_const(
-            s, jnp.float64(12.0), jnp.array([3.0, -2.0, 4.0], jnp.float64), cfg_ref, 10
-        )
-    ref = jax.tree.map(lambda x: x.astype(jnp.float32), ref)
-    e1, e2, e3 = (_coupled_error(n, ref) for n in (2, 4, 8))
-    for coarse, fine in ((e1, e2), (e2, e3)):
-        assert 12.0 < coarse / fine < 20.0, (e1, e2, e3)
+        ref = _final_state_x64(800)
+        errors = []
+        for n in (2, 4, 8, 16):
+            end = _final_state_x64(n)
+            errors.append(sum(float(jnp.linalg.norm(a - b)) for a, b in zip(jax.tree.leaves(end), jax.tree.leaves(ref))))
+    for coarse, fine in zip(errors, errors[1:]):
+        assert 13.0 < coarse / fine < 19.0, errors
+
+
+def test_closed_form_stages_equal_generic_rk4():
+    """The fast sub-step is the same arithmetic method as four generic stage evaluations."""
+    from agilepe.sim.kinematics import rk4_substep, rk4_substep_generic, split
+
+    k = jax.random.split(jax.random.PRNGKey(0), 6)
+    n = 256
+    p = split(jax.random.normal(k[0], (n, 3)))
+    q = split(Q.normalize(jax.random.normal(k[1], (n, 4))))
+    v = split(3 * jax.random.normal(k[2], (n, 3)))
+    thrust = jax.random.uniform(k[3], (n,), maxval=25.0)
+    w = split(3 * jax.random.normal(k[4], (n, 3)))
+    drag = split(jax.random.uniform(k[5], (n, 3)))
+    for h in (0.0016, 0.05):
+        fast = rk4_substep(p, q, v, thrust, w, h, 9.81, drag)
+        ref = rk4_substep_generic(p, q, v, thrust, w, h, 9.81, drag)
+        for a, b in zip(jax.tree.leaves(fast), jax.tree.leaves(ref)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-6, atol=2e-6)
 
 
 def test_quaternion_stays_unit_under_random_commands():

@@ -70,7 +70,7 @@ def _axpy(x: Comps, d: Comps, h: float) -> Comps:
     return tuple(xi + h * di for xi, di in zip(x, d))
 
 
-def rk4_substep(
+def rk4_substep_generic(
     p: Comps,
     q: Comps,
     v: Comps,
@@ -80,7 +80,7 @@ def rk4_substep(
     g: float,
     drag: Comps | None = None,
 ) -> tuple[Comps, Comps, Comps]:
-    """One classical RK4 step of length h with inputs held constant; renormalizes q."""
+    """One classical RK4 step, written as four generic stage evaluations (the reference form)."""
     k1 = _derivative(q, v, thrust, rates, g, drag)
     k2 = _derivative(_axpy(q, k1[2], h / 2), _axpy(v, k1[1], h / 2), thrust, rates, g, drag)
     k3 = _derivative(_axpy(q, k2[2], h / 2), _axpy(v, k2[1], h / 2), thrust, rates, g, drag)
@@ -95,6 +95,76 @@ def rk4_substep(
     p, v, q = combine(p, 0), combine(v, 1), combine(q, 2)
     inv_norm = jax.lax.rsqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     return p, tuple(qi * inv_norm for qi in q), v
+
+
+def _body_z(q: Comps) -> Comps:
+    """Third column of R(q) for a not necessarily unit q (as the generic stages use it)."""
+    qw, qx, qy, qz = q
+    return (2.0 * (qx * qz + qw * qy), 2.0 * (qy * qz - qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy))
+
+
+def rk4_substep(
+    p: Comps,
+    q: Comps,
+    v: Comps,
+    thrust: Array,
+    rates: Comps,
+    h: float,
+    g: float,
+    drag: Comps | None = None,
+) -> tuple[Comps, Comps, Comps]:
+    """One classical RK4 step of length h with inputs held constant; renormalizes q.
+
+    The same arithmetic method as :func:`rk4_substep_generic`, with the quaternion stages in
+    closed form: with ω constant, dq/dt = A q where A = ½ Ω(ω) and A² = −(|ω|/2)² I, so
+    every RK4 stage quaternion is a q + b (hA q) with scalar a, b. This halves the work and,
+    more to the point on a CPU, removes the cross-stage dependencies that XLA would otherwise
+    recompute inside every fused output.
+    """
+    qw, qx, qy, qz = q
+    wx, wy, wz = rates
+    # hAq = (h/2) q ⊗ [0, ω]
+    c = 0.5 * h
+    aq = (
+        c * (-qx * wx - qy * wy - qz * wz),
+        c * (qw * wx + qy * wz - qz * wy),
+        c * (qw * wy - qx * wz + qz * wx),
+        c * (qw * wz + qx * wy - qy * wx),
+    )
+    th2 = (c * c) * (wx * wx + wy * wy + wz * wz)  # θ² with (hA)² = −θ² I
+
+    def lin(a, b) -> Comps:
+        return tuple(a * qi + b * ai for qi, ai in zip(q, aq))
+
+    # Stage quaternions of classical RK4 for the linear quaternion ODE.
+    q2 = tuple(qi + 0.5 * ai for qi, ai in zip(q, aq))
+    q3 = lin(1.0 - 0.25 * th2, 0.5)
+    q4 = lin(1.0 - 0.5 * th2, 1.0 - 0.25 * th2)
+    q_new = lin(1.0 - th2 * (0.5 - th2 / 24.0), 1.0 - th2 / 6.0)
+
+    def accel(qs: Comps, vs: Comps) -> Comps:
+        z = _body_z(qs)
+        a = (thrust * z[0], thrust * z[1], thrust * z[2] - g)
+        if drag is not None:
+            a = tuple(ai - di * vi for ai, di, vi in zip(a, drag, vs))
+        return a
+
+    a1 = accel(q, v)
+    v2 = _axpy(v, a1, 0.5 * h)
+    a2 = accel(q2, v2)
+    v3 = _axpy(v, a2, 0.5 * h)
+    a3 = accel(q3, v3)
+    v4 = _axpy(v, a3, h)
+    a4 = accel(q4, v4)
+    s = h / 6.0
+    p_new = tuple(
+        pi + s * (vi + 2.0 * v2i + 2.0 * v3i + v4i) for pi, vi, v2i, v3i, v4i in zip(p, v, v2, v3, v4)
+    )
+    v_new = tuple(
+        vi + s * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for vi, b1, b2, b3, b4 in zip(v, a1, a2, a3, a4)
+    )
+    inv_norm = jax.lax.rsqrt(sum(qi * qi for qi in q_new))
+    return p_new, tuple(qi * inv_norm for qi in q_new), v_new
 
 
 def integrate(state, thrust: Array, rates: Array, params: SimConfig, drag: Array | None = None):
