@@ -114,7 +114,12 @@ def test_rk4_global_error_is_fourth_order():
         errors = []
         for n in (2, 4, 8, 16):
             end = _final_state_x64(n)
-            errors.append(sum(float(jnp.linalg.norm(a - b)) for a, b in zip(jax.tree.leaves(end), jax.tree.leaves(ref))))
+            errors.append(
+                sum(
+                    float(jnp.linalg.norm(a - b))
+                    for a, b in zip(jax.tree.leaves(end), jax.tree.leaves(ref))
+                )
+            )
     for coarse, fine in zip(errors, errors[1:]):
         assert 13.0 < coarse / fine < 19.0, errors
 
@@ -192,7 +197,9 @@ def test_vmap_over_1024_equals_loop_over_8():
     single = jax.jit(one_drone)
     for i in np.linspace(0, n - 1, 8).astype(int):
         s = single(keys[i], start[i], actions[:, i])
-        for x, y in zip(jax.tree.leaves(s), jax.tree.leaves(jax.tree.map(lambda v: v[i], batched))):
+        for x, y in zip(
+            jax.tree.leaves(s), jax.tree.leaves(jax.tree.map(lambda v, i=i: v[i], batched))
+        ):
             np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-5)
 
 

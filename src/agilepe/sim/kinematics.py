@@ -158,7 +158,8 @@ def rk4_substep(
     a4 = accel(q4, v4)
     s = h / 6.0
     p_new = tuple(
-        pi + s * (vi + 2.0 * v2i + 2.0 * v3i + v4i) for pi, vi, v2i, v3i, v4i in zip(p, v, v2, v3, v4)
+        pi + s * (vi + 2.0 * v2i + 2.0 * v3i + v4i)
+        for pi, vi, v2i, v3i, v4i in zip(p, v, v2, v3, v4)
     )
     v_new = tuple(
         vi + s * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for vi, b1, b2, b3, b4 in zip(v, a1, a2, a3, a4)
