@@ -1,0 +1,23 @@
+"""The pursuit-evasion environment: arena, visibility, observation, reward, termination."""
+
+from agilepe.env.config import EnvConfig, RewardConfig
+from agilepe.env.pursuit_evasion import (
+    EnvParams,
+    EnvState,
+    PursuitEvasion,
+    batch_reset,
+    batch_step,
+)
+from agilepe.env.reward import TERMS, RewardWeights
+
+__all__ = [
+    "TERMS",
+    "EnvConfig",
+    "EnvParams",
+    "EnvState",
+    "PursuitEvasion",
+    "RewardConfig",
+    "RewardWeights",
+    "batch_reset",
+    "batch_step",
+]

@@ -1,0 +1,113 @@
+"""Configuration of the pursuit-evasion environment (static shapes and nominal values)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from agilepe.config import ConfigError, Validated, bounded, nested
+from agilepe.sim.config import SimConfig
+
+
+@dataclass(frozen=True)
+class RewardConfig(Validated):
+    """Default reward weights and limits; the weights travel at runtime in `EnvParams`."""
+
+    d_max: float = bounded(10.0, 0.1, 100.0)
+    """D_max (m): the distance the FOV-distance core uses when the evader is not seen."""
+    fov_dist: float = bounded(1.0, 0.0, 100.0)
+    """Weight of the zero-sum core: pursuer gets w·(1 − d̃/D_max), evader the negative."""
+    speed_limit: float = bounded(5.0, 0.1, 50.0)
+    """Structural speed limit (m/s) above which the overspeed cost applies."""
+    speed: float = bounded(0.1, 0.0, 100.0)
+    """Weight of the overspeed cost w·(exp(k·(|v| − v_max)) − 1) above the limit."""
+    speed_sharpness: float = bounded(2.0, 0.0, 20.0)
+    """k (s/m) of the exponential overspeed cost."""
+    edge_margin: float = bounded(0.5, 0.0, 1.5)
+    """Distance (m) from walls, floor and ceiling inside which the boundary cost applies."""
+    edge: float = bounded(0.5, 0.0, 100.0)
+    """Weight of the quadratic boundary cost w·Σ((margin − distance)/margin)²."""
+    close: float = bounded(0.5, 0.0, 100.0)
+    """Weight of the quadratic proximity cost below the safety distance."""
+    smooth: float = bounded(0.05, 0.0, 100.0)
+    """Weight of the smoothness cost w·‖a_t − a_{t−1}‖² on normalized CTBR commands."""
+    out_of_bounds: float = bounded(10.0, 0.0, 1000.0)
+    """Terminal penalty for the agent that leaves the arena, touches the floor or hits an obstacle."""
+    collision: float = bounded(10.0, 0.0, 1000.0)
+    """Terminal penalty for both agents of a mid-air collision."""
+
+
+@dataclass(frozen=True)
+class EnvConfig(Validated):
+    """The arena, the teams, perception, episode limits and reward."""
+
+    sim: SimConfig = nested(SimConfig)
+    """Flight dynamics, actuator and domain randomization."""
+    num_pursuers: int = bounded(1, 1, 8)
+    """Pursuers (listed first in every per-agent array)."""
+    num_evaders: int = bounded(1, 1, 8)
+    """Evaders (listed after the pursuers)."""
+    arena: tuple[float, float, float] = bounded((6.0, 6.0, 3.0), 1.0, 100.0)
+    """Arena size (m): x and y centred on the origin, z from the floor (0) up."""
+    num_obstacles: int = bounded(0, 0, 16)
+    """Vertical cylinder obstacles placed per episode (0 in the paper's experiments)."""
+    obstacle_radius: tuple[float, float] = bounded((0.2, 0.4), 0.01, 2.0)
+    """Range of obstacle radii (m)."""
+    obstacle_height: tuple[float, float] = bounded((1.5, 3.0), 0.1, 100.0)
+    """Range of obstacle heights (m) from the floor."""
+    obstacle_gap: float = bounded(0.3, 0.0, 5.0)
+    """Least free gap (m) between obstacles, and between an obstacle and a spawn."""
+    spawn_separation: tuple[float, float] = bounded((1.5, 4.0), 0.0, 100.0)
+    """Range of each evader's initial distance to the nearest pursuer (m)."""
+    spawn_margin: float = bounded(0.8, 0.0, 5.0)
+    """Least distance (m) of a spawn from the walls."""
+    spawn_height: tuple[float, float] = bounded((1.0, 2.0), 0.05, 100.0)
+    """Range of spawn heights (m)."""
+    fov_half_angle: float = bounded(45.0, 0.1, 180.0)
+    """Nominal FOV cone half-angle (degrees) about body +x; used by the reward and metrics."""
+    detection_range: float = bounded(10.0, 0.1, 1000.0)
+    """Detection range (m) of the FOV cone."""
+    history: int = bounded(5, 1, 64)
+    """H: steps of opponent history in the observation."""
+    command_history: int = bounded(3, 1, 16)
+    """Past CTBR commands (normalized) of the agent itself in its observation."""
+    observed_obstacles: int = bounded(2, 0, 16)
+    """Nearest obstacles in each observation (padded and flagged when there are fewer)."""
+    mask_value: float = bounded(0.0, -100.0, 100.0)
+    """Fill value of opponent entries that were not visible at that step."""
+    episode_steps: int = bounded(1250, 1, 1_000_000)
+    """Time limit in control steps (1250 × 16 ms = 20 s); reaching it truncates."""
+    collision_distance: float = bounded(0.25, 0.01, 5.0)
+    """Inter-agent distance (m) below which agents collide (ends the episode; a capture)."""
+    safety_distance: float = bounded(0.6, 0.01, 10.0)
+    """Inter-agent distance (m) below which the proximity cost applies."""
+    drone_radius: float = bounded(0.1, 0.0, 1.0)
+    """Drone radius (m) for obstacle contact."""
+    reward: RewardConfig = nested(RewardConfig)
+    """Reward weights and limits."""
+
+    def check(self) -> None:
+        """Cross-field rules: ordered ranges, spawns that fit the arena."""
+        for name in ("obstacle_radius", "obstacle_height", "spawn_separation", "spawn_height"):
+            lo, hi = getattr(self, name)
+            if lo > hi:
+                raise ConfigError(f"{name} = {(lo, hi)!r} must satisfy low <= high")
+        if self.spawn_height[1] >= self.arena[2]:
+            raise ConfigError(
+                f"spawn_height = {self.spawn_height!r} must stay below the ceiling {self.arena[2]}"
+            )
+        if 2 * self.spawn_margin >= min(self.arena[:2]):
+            raise ConfigError(
+                f"spawn_margin = {self.spawn_margin} leaves no room in arena {self.arena!r}"
+            )
+        if self.safety_distance < self.collision_distance:
+            raise ConfigError("safety_distance must be >= collision_distance")
+
+    @property
+    def num_agents(self) -> int:
+        """Pursuers plus evaders."""
+        return self.num_pursuers + self.num_evaders
+
+    @property
+    def max_opponents(self) -> int:
+        """Opponent slots in each observation (the larger team's size)."""
+        return max(self.num_pursuers, self.num_evaders)

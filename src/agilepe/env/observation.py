@@ -1,0 +1,83 @@
+"""Observation layout and construction: what each agent's policy sees, in a documented vector.
+
+Per agent, in this order (the layout below names a slice for every part):
+
+  own_pos (3), own_quat (4), own_vel (3)          world frame, quaternion (w, x, y, z)
+  own_commands (4·C)                               last C normalized CTBR actions, newest first
+  for each opponent slot o (max(N, M) slots):
+    opp{o}_history (7·H)                           last H steps, newest first, each
+                                                   [rel pos (3), rel vel (3), visible flag];
+                                                   rel entries = mask_value when not visible
+    opp{o}_since_seen (1)                          seconds since last visible (capped at 10 s)
+    opp{o}_present (1)                             1 if the slot holds an opponent (N-vs-M padding)
+  for each teammate slot (max(N, M) − 1 slots):
+    mate{k} (7)                                    [rel pos (3), rel vel (3), present]
+  for each observed obstacle (the nearest first):
+    obstacle{k} (5)                                [rel x, rel y, radius, height, present]
+
+Relative quantities are world-frame `other − self`. Opponent slot o holds evader o for a pursuer
+and pursuer o for an evader. A deployment runtime builds the same vector with the same layout.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agilepe.env.config import EnvConfig
+
+SINCE_SEEN_CAP = 10.0
+"""Seconds at which 'time since last seen' saturates (also its value before the first sighting)."""
+
+ENTRY = 7
+"""Numbers per opponent history entry: rel pos (3), rel vel (3), visible flag (1)."""
+
+
+def layout(cfg: EnvConfig) -> dict[str, slice]:
+    """Named slices of the observation vector, in order."""
+    parts: list[tuple[str, int]] = [
+        ("own_pos", 3),
+        ("own_quat", 4),
+        ("own_vel", 3),
+        ("own_commands", 4 * cfg.command_history),
+    ]
+    for o in range(cfg.max_opponents):
+        parts += [
+            (f"opp{o}_history", ENTRY * cfg.history),
+            (f"opp{o}_since_seen", 1),
+            (f"opp{o}_present", 1),
+        ]
+    for k in range(cfg.max_opponents - 1):
+        parts.append((f"mate{k}", 7))
+    for k in range(cfg.observed_obstacles):
+        parts.append((f"obstacle{k}", 5))
+    out, start = {}, 0
+    for name, size in parts:
+        out[name] = slice(start, start + size)
+        start += size
+    return out
+
+
+def obs_dim(cfg: EnvConfig) -> int:
+    """Length of one agent's observation vector."""
+    return max(s.stop for s in layout(cfg).values())
+
+
+def team_tables(cfg: EnvConfig) -> dict[str, np.ndarray]:
+    """Static index tables: each agent's opponent slots and teammate slots, with validity."""
+    n, m = cfg.num_pursuers, cfg.num_evaders
+    a, o = cfg.num_agents, cfg.max_opponents
+    opp = np.zeros((a, o), np.int32)
+    opp_ok = np.zeros((a, o), bool)
+    mate = np.zeros((a, max(o - 1, 0)), np.int32)
+    mate_ok = np.zeros((a, max(o - 1, 0)), bool)
+    for i in range(a):
+        team = list(range(n)) if i < n else list(range(n, n + m))
+        others = list(range(n, n + m)) if i < n else list(range(n))
+        for s, j in enumerate(others):
+            opp[i, s], opp_ok[i, s] = j, True
+        for s, j in enumerate([j for j in team if j != i]):
+            mate[i, s], mate_ok[i, s] = j, True
+        # Padding slots point at the agent itself and are flagged absent.
+        opp[i, ~opp_ok[i]] = i
+        mate[i, ~mate_ok[i]] = i
+    return {"opp": opp, "opp_ok": opp_ok, "mate": mate, "mate_ok": mate_ok}

@@ -1,0 +1,340 @@
+"""The pursuit-evasion environment: one arena per call, pure, batched with `jax.vmap`.
+
+    env = PursuitEvasion(EnvConfig())
+    obs, state = env.reset(key)                       # obs (num_agents, obs_dim)
+    obs, state, reward, done, info = env.step(key, state, actions)   # actions (num_agents, 4)
+
+Agents are pursuers first, then evaders. When an episode ends, `step` resets the arena itself
+and returns the first observation of the new episode; `info["episode"]` then holds the finished
+episode's metrics. Runtime values that training changes (the observation FOV of the online
+curriculum, the randomization strength, reward weights) live in `state.params`, so changing
+them never recompiles; see :meth:`PursuitEvasion.with_params`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+from jax import Array
+
+from agilepe import sim
+from agilepe.env import arena, observation, reward
+from agilepe.env.config import EnvConfig
+from agilepe.env.reward import RewardWeights
+from agilepe.env.visibility import in_cone, segment_blocked
+from agilepe.sim import quaternion as Q
+from agilepe.sim.commands import hover_action
+
+
+@struct.dataclass
+class EnvParams:
+    """Runtime-changeable values (scalars), carried in the state."""
+
+    obs_half_angle: Array
+    """Half-angle (rad) of the cone that masks *observations*; nominal … π (sees all)."""
+    randomization: Array
+    """Domain-randomization strength ∈ [0, 1] for episodes started from now on."""
+    reward: RewardWeights
+    """Reward weights."""
+
+
+@struct.dataclass
+class EpisodeStats:
+    """Running sums of the current episode."""
+
+    steps: Array
+    in_fov: Array
+    """Steps each evader was in some pursuer's nominal cone, unoccluded (M,)."""
+    distance: Array
+    """Sum over steps of each evader's distance to its nearest pursuer (M,)."""
+    smooth: Array
+    """Sum over steps of the agents' mean ‖Δa‖²."""
+    captured: Array
+    out_of_bounds: Array
+
+
+@struct.dataclass
+class EnvState:
+    """Everything one arena needs to continue."""
+
+    drones: sim.DroneState
+    """All agents' drones (A,)."""
+    obstacles: Array
+    """Cylinders (K, 4): x, y, radius, height."""
+    commands: Array
+    """Last normalized actions (A, C, 4), newest first."""
+    history: Array
+    """Opponent history (A, O, H·7), newest entry first, masked where not visible.
+
+    Kept flat: a 4-D window costs XLA's CPU concatenation several times more to lay out."""
+    since_seen: Array
+    """Seconds since each opponent slot was last visible (A, O)."""
+    t: Array
+    """Control steps since the episode began."""
+    stats: EpisodeStats
+    """Running episode sums."""
+    params: EnvParams
+    """Runtime values."""
+
+
+class PursuitEvasion:
+    """N-vs-M quadrotor pursuit-evasion in a 6 × 6 × 3 m arena (1 vs 1 by default)."""
+
+    def __init__(self, cfg: EnvConfig | None = None):
+        self.cfg = cfg or EnvConfig()
+        self.num_pursuers = self.cfg.num_pursuers
+        self.num_evaders = self.cfg.num_evaders
+        self.num_agents = self.cfg.num_agents
+        self.obs_layout = observation.layout(self.cfg)
+        self.obs_dim = observation.obs_dim(self.cfg)
+        self._tables = {k: jnp.asarray(v) for k, v in observation.team_tables(self.cfg).items()}
+        self.nominal_half_angle = math.radians(self.cfg.fov_half_angle)
+
+    # ----- runtime parameters -------------------------------------------------------------
+
+    def default_params(self) -> EnvParams:
+        """Nominal FOV for observations, full randomization, configured reward weights."""
+        return EnvParams(
+            obs_half_angle=jnp.float32(self.nominal_half_angle),
+            randomization=jnp.float32(1.0),
+            reward=RewardWeights.from_config(self.cfg),
+        )
+
+    @staticmethod
+    def with_params(state: EnvState, **changes) -> EnvState:
+        """A state with some runtime params replaced, e.g. `obs_half_angle=jnp.pi`."""
+        return state.replace(params=state.params.replace(**changes))
+
+    # ----- reset ------------------------------------------------------------------------
+
+    def reset(self, key: Array, params: EnvParams | None = None) -> tuple[Array, EnvState]:
+        """Start an episode: obstacles, spawns, random yaw at rest, fresh dynamics parameters."""
+        state = self._initial_state(key, self.default_params() if params is None else params)
+        return self.observe(state), state
+
+    def _initial_state(self, key: Array, params: EnvParams) -> EnvState:
+        cfg = self.cfg
+        k_obs, k_spawn, k_yaw, k_dr = jax.random.split(key, 4)
+        obstacles = arena.place_obstacles(k_obs, cfg)
+        pos = arena.spawn_positions(k_spawn, cfg, obstacles)
+        yaw = jax.random.uniform(k_yaw, (self.num_agents,), minval=-jnp.pi, maxval=jnp.pi)
+        zeros = jnp.zeros_like(yaw)
+        drones = sim.reset(
+            k_dr, cfg.sim, pos, Q.from_euler(zeros, zeros, yaw), strength=params.randomization
+        )
+        a, o = self.num_agents, cfg.max_opponents
+        m = self.num_evaders
+        state = EnvState(
+            drones=drones,
+            obstacles=obstacles,
+            commands=jnp.broadcast_to(hover_action(cfg.sim), (a, cfg.command_history, 4)),
+            history=jnp.tile(
+                jnp.array([cfg.mask_value] * 6 + [0.0], jnp.float32), (a, o, cfg.history)
+            ),
+            since_seen=jnp.full((a, o), observation.SINCE_SEEN_CAP),
+            t=jnp.int32(0),
+            stats=EpisodeStats(
+                steps=jnp.int32(0),
+                in_fov=jnp.zeros(m),
+                distance=jnp.zeros(m),
+                smooth=jnp.float32(0.0),
+                captured=jnp.bool_(False),
+                out_of_bounds=jnp.bool_(False),
+            ),
+            params=params,
+        )
+        return self._perceive(state, self._opponent_geometry(state)[1])
+
+    # ----- geometry and perception -------------------------------------------------------
+
+    def _opponent_geometry(self, state: EnvState):
+        """Opponent positions (A, O, 3), observation visibility (A, O), nominal visibility (A, O)."""
+        d = state.drones
+        opp = self._tables["opp"]
+        tgt = d.pos[opp]
+        pos = jnp.broadcast_to(d.pos[:, None, :], tgt.shape)
+        quat = jnp.broadcast_to(d.quat[:, None, :], (*tgt.shape[:-1], 4))
+        free = ~segment_blocked(pos, tgt, state.obstacles) & self._tables["opp_ok"]
+        rng = self.cfg.detection_range
+        vis_obs = in_cone(pos, quat, tgt, state.params.obs_half_angle, rng) & free
+        vis_nom = in_cone(pos, quat, tgt, self.nominal_half_angle, rng) & free
+        return tgt, vis_obs, vis_nom
+
+    def _perceive(self, state: EnvState, vis_obs: Array) -> EnvState:
+        """Push this step's (masked) opponent entries into the history window."""
+        d = state.drones
+        opp = self._tables["opp"]
+        rel = jnp.concatenate([d.pos[opp] - d.pos[:, None], d.vel[opp] - d.vel[:, None]], axis=-1)
+        rel = jnp.where(vis_obs[..., None], rel, self.cfg.mask_value)
+        entry = jnp.concatenate([rel, vis_obs[..., None].astype(rel.dtype)], axis=-1)
+        history = jnp.concatenate([entry, state.history[..., : -observation.ENTRY]], axis=-1)
+        since = jnp.where(
+            vis_obs,
+            0.0,
+            jnp.minimum(state.since_seen + self.cfg.sim.control_dt, observation.SINCE_SEEN_CAP),
+        )
+        return state.replace(history=history, since_seen=since)
+
+    # ----- observation ------------------------------------------------------------------
+
+    def observe(self, state: EnvState) -> Array:
+        """Every agent's observation (A, obs_dim), laid out as `self.obs_layout` names."""
+        cfg, t = self.cfg, self._tables
+        d = state.drones
+        a = self.num_agents
+        parts = [d.pos, d.quat, d.vel, state.commands.reshape(a, -1)]
+        present = t["opp_ok"].astype(jnp.float32)
+        for o in range(cfg.max_opponents):
+            parts += [state.history[:, o], state.since_seen[:, o : o + 1], present[:, o : o + 1]]
+        if cfg.max_opponents > 1:
+            mate = t["mate"]
+            rel = jnp.concatenate([d.pos[mate] - d.pos[:, None], d.vel[mate] - d.vel[:, None]], -1)
+            ok = t["mate_ok"][..., None]
+            parts.append(
+                jnp.concatenate([jnp.where(ok, rel, 0.0), ok.astype(jnp.float32)], -1).reshape(
+                    a, -1
+                )
+            )
+        if cfg.observed_obstacles > 0:
+            parts.append(self._nearest_obstacles(state).reshape(a, -1))
+        return jnp.concatenate(parts, axis=-1)
+
+    def _nearest_obstacles(self, state: EnvState) -> Array:
+        """(A, K_obs, 5) nearest cylinders as [rel x, rel y, radius, height, present]."""
+        k_obs = self.cfg.observed_obstacles
+        cyl = state.obstacles
+        a = self.num_agents
+        if cyl.shape[0] == 0:
+            return jnp.zeros((a, k_obs, 5))
+        pos = state.drones.pos
+        gap = jnp.linalg.norm(pos[:, None, :2] - cyl[None, :, :2], axis=-1) - cyl[None, :, 2]
+        k = min(k_obs, cyl.shape[0])
+        _, idx = jax.lax.top_k(-gap, k)
+        near = cyl[idx]
+        rows = jnp.concatenate(
+            [near[..., :2] - pos[:, None, :2], near[..., 2:], jnp.ones((a, k, 1))], -1
+        )
+        return jnp.concatenate([rows, jnp.zeros((a, k_obs - k, 5))], axis=1)
+
+    def global_state(self, state: EnvState) -> Array:
+        """Privileged state for centralized critics (A, G): one shared vector plus an agent one-hot.
+
+        Shared part: every agent's pos (3), quat (4), vel (3) and last action (4), in agent
+        order; every obstacle's [x, y, radius, height]; the elapsed fraction of the time limit.
+        """
+        d = state.drones
+        shared = jnp.concatenate(
+            [
+                jnp.concatenate([d.pos, d.quat, d.vel, state.commands[:, 0]], -1).reshape(-1),
+                state.obstacles.reshape(-1),
+                jnp.atleast_1d(state.t / self.cfg.episode_steps).astype(jnp.float32),
+            ]
+        )
+        a = self.num_agents
+        return jnp.concatenate([jnp.broadcast_to(shared, (a, shared.shape[0])), jnp.eye(a)], -1)
+
+    @property
+    def global_state_dim(self) -> int:
+        """Length of one row of :meth:`global_state`."""
+        return 14 * self.num_agents + 4 * self.cfg.num_obstacles + 1 + self.num_agents
+
+    # ----- step -------------------------------------------------------------------------
+
+    def step(self, key: Array, state: EnvState, actions: Array):
+        """Advance one control step; auto-resets a finished arena with `key`."""
+        cfg = self.cfg
+        n = self.num_pursuers
+        w = state.params.reward
+        actions = jnp.clip(jnp.nan_to_num(jnp.asarray(actions, jnp.float32)), -1.0, 1.0)
+        drones = sim.step(state.drones, actions, cfg.sim)
+        stepped = state.replace(drones=drones, t=state.t + 1)
+        pos, vel = drones.pos, drones.vel
+
+        tgt, vis_obs, vis_nom = self._opponent_geometry(stepped)
+        dist_opp = jnp.linalg.norm(tgt - pos[:, None], axis=-1)
+        pe_dist = dist_opp[:n, : self.num_evaders]
+        pe_seen = vis_nom[:n, : self.num_evaders]
+        core_p, core_e = reward.fov_dist_core(cfg, w.fov_dist, pe_dist, pe_seen)
+        pair = jnp.linalg.norm(pos[:, None] - pos[None], axis=-1)
+        smooth, delta = reward.smooth_cost(w.smooth, actions, state.commands[:, 0])
+
+        left = arena.out_of_bounds(pos, cfg) | arena.inside_obstacle(
+            pos, state.obstacles, cfg.drone_radius
+        )
+        off_diag = ~jnp.eye(self.num_agents, dtype=bool)
+        collided = jnp.any((pair < cfg.collision_distance) & off_diag, axis=-1)
+        terms = {
+            "fov_dist": jnp.concatenate([core_p, core_e]),
+            "speed": reward.speed_cost(cfg, w.speed, vel),
+            "edge": reward.edge_cost(cfg, w.edge, pos),
+            "close": reward.close_cost(cfg, w.close, pair),
+            "smooth": smooth,
+            "out_of_bounds": jnp.where(left, -w.out_of_bounds, 0.0),
+            "collision": jnp.where(collided, -w.collision, 0.0),
+        }
+        total = sum(terms.values())
+
+        terminated = jnp.any(left) | jnp.any(collided)
+        truncated = (stepped.t >= cfg.episode_steps) & ~terminated
+        done = terminated | truncated
+
+        seen_any = jnp.any(pe_seen, axis=0)
+        s = state.stats
+        captured_pe = jnp.any(pe_dist < cfg.collision_distance)
+        stats = EpisodeStats(
+            steps=s.steps + 1,
+            in_fov=s.in_fov + seen_any,
+            distance=s.distance + jnp.min(pe_dist, axis=0),
+            smooth=s.smooth + jnp.mean(delta),
+            captured=s.captured | captured_pe,
+            out_of_bounds=s.out_of_bounds | jnp.any(left),
+        )
+        commands = jnp.concatenate([actions[:, None], state.commands[:, :-1]], axis=1)
+        stepped = self._perceive(stepped.replace(stats=stats, commands=commands), vis_obs)
+
+        steps = stats.steps.astype(jnp.float32)
+        info = {
+            "terminated": terminated,
+            "truncated": truncated,
+            "reward_terms": terms,
+            "in_fov": jnp.any(pe_seen, axis=1),
+            "episode": {
+                "in_fov_rate": jnp.mean(stats.in_fov) / steps,
+                "mean_distance": jnp.mean(stats.distance) / steps,
+                "capture": stats.captured,
+                "out_of_bounds": stats.out_of_bounds,
+                "length": stats.steps,
+                "smoothness": stats.smooth / steps,
+            },
+        }
+        fresh = self._initial_state(key, state.params)
+        state = jax.tree.map(lambda r, x: jnp.where(done, r, x), fresh, stepped)
+        return self.observe(state), state, total, done, info
+
+    # ----- helpers for users ------------------------------------------------------------
+
+    def describe_observation(self) -> list[tuple[str, int, int]]:
+        """(name, start, stop) of every observation part, for documentation and deployment."""
+        return [(k, s.start, s.stop) for k, s in self.obs_layout.items()]
+
+    def random_actions(self, key: Array) -> Array:
+        """Uniform random normalized actions (A, 4)."""
+        return jax.random.uniform(key, (self.num_agents, 4), minval=-1.0, maxval=1.0)
+
+
+def batch_reset(env: PursuitEvasion, key: Array, num_envs: int, params: EnvParams | None = None):
+    """Reset `num_envs` arenas at once (vmapped)."""
+    params = env.default_params() if params is None else params
+    return jax.vmap(lambda k: env.reset(k, params))(jax.random.split(key, num_envs))
+
+
+def batch_step(env: PursuitEvasion, key: Array, state: EnvState, actions: Array):
+    """Step a batch of arenas at once (vmapped); actions (B, A, 4)."""
+    keys = jax.random.split(key, actions.shape[0])
+    return jax.vmap(env.step)(keys, state, actions)
+
+
+__all__ = ["EnvParams", "EnvState", "EpisodeStats", "PursuitEvasion", "batch_reset", "batch_step"]
