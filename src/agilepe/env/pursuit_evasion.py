@@ -13,6 +13,7 @@ them never recompiles; see :meth:`PursuitEvasion.with_params`.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -328,7 +329,12 @@ class PursuitEvasion:
 def batch_reset(env: PursuitEvasion, key: Array, num_envs: int, params: EnvParams | None = None):
     """Reset `num_envs` arenas at once (vmapped)."""
     params = env.default_params() if params is None else params
-    return jax.vmap(lambda k: env.reset(k, params))(jax.random.split(key, num_envs))
+    return _batch_reset_jit(env, jax.random.split(key, num_envs), params)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _batch_reset_jit(env: PursuitEvasion, keys: Array, params: EnvParams):
+    return jax.vmap(lambda k: env.reset(k, params))(keys)
 
 
 def batch_step(env: PursuitEvasion, key: Array, state: EnvState, actions: Array):

@@ -1,0 +1,279 @@
+"""The pursuit-evasion environment: observation mask, layout, reward terms, termination."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from agilepe.env import EnvConfig, PursuitEvasion, batch_reset
+from agilepe.env import observation as O
+from agilepe.env.visibility import in_cone, segment_blocked
+from agilepe.sim import hover_action
+from agilepe.sim import quaternion as Q
+
+
+def place(env, state, pos, yaw=None, vel=None):
+    """A state with the drones moved to `pos` (A, 3), facing `yaw` (A,), at `vel`."""
+    d = state.drones
+    pos = jnp.asarray(pos, jnp.float32)
+    quat = (
+        d.quat
+        if yaw is None
+        else Q.from_euler(jnp.zeros(len(yaw)), jnp.zeros(len(yaw)), jnp.asarray(yaw))
+    )
+    vel = jnp.zeros_like(pos) if vel is None else jnp.asarray(vel, jnp.float32)
+    return state.replace(drones=d.replace(pos=pos, quat=quat, vel=vel))
+
+
+def hover(env):
+    return jnp.broadcast_to(hover_action(env.cfg.sim), (env.num_agents, 4))
+
+
+@pytest.fixture(scope="module")
+def env():
+    return PursuitEvasion(EnvConfig(num_obstacles=3))
+
+
+@pytest.fixture(scope="module")
+def step(env):
+    return jax.jit(env.step)
+
+
+def test_layout_is_contiguous_and_names_own_state(env):
+    obs, state = env.reset(jax.random.PRNGKey(0))
+    sl = list(env.obs_layout.values())
+    assert sl[0].start == 0 and all(a.stop == b.start for a, b in zip(sl, sl[1:]))
+    assert sl[-1].stop == env.obs_dim == obs.shape[1]
+    np.testing.assert_array_equal(obs[:, env.obs_layout["own_pos"]], state.drones.pos)
+    np.testing.assert_array_equal(obs[:, env.obs_layout["own_quat"]], state.drones.quat)
+    assert env.describe_observation()[0] == ("own_pos", 0, 3)
+
+
+def test_mask_follows_visibility_step_by_step(env, step):
+    cfg = env.cfg
+    obs, state = env.reset(jax.random.PRNGKey(1))
+    # Widen the observation cone a little so both visible and hidden steps occur.
+    state = env.with_params(state, obs_half_angle=jnp.float32(math.radians(70)))
+    # Both yaw slowly so each cone sweeps across the other drone.
+    state = place(env, state, [[-1.0, 0.0, 1.5], [1.0, 0.3, 1.5]], yaw=[0.0, 0.0])
+    sweep = hover(env).at[:, 3].set(0.4)
+    key = jax.random.PRNGKey(2)
+    seen_counts = {True: 0, False: 0}
+    prev_hist = np.asarray(obs[:, env.obs_layout["opp0_history"]])
+    for t in range(150):
+        key, ka, ks = jax.random.split(key, 3)
+        actions = sweep + 0.02 * jax.random.normal(ka, (2, 4))
+        obs, state, _, done, _ = step(ks, state, actions)
+        if bool(done):
+            prev_hist = np.asarray(obs[:, env.obs_layout["opp0_history"]])
+            continue
+        d = state.drones
+        for i, j in ((0, 1), (1, 0)):
+            vis = bool(
+                in_cone(d.pos[i], d.quat[i], d.pos[j], math.radians(70), cfg.detection_range)
+            ) and not bool(segment_blocked(d.pos[i], d.pos[j], state.obstacles))
+            h = np.asarray(obs[i, env.obs_layout["opp0_history"]])
+            newest = h[: O.ENTRY]
+            assert newest[6] == float(vis)
+            if vis:
+                np.testing.assert_allclose(newest[:3], np.asarray(d.pos[j] - d.pos[i]), atol=1e-5)
+                np.testing.assert_allclose(newest[3:6], np.asarray(d.vel[j] - d.vel[i]), atol=1e-5)
+                assert float(obs[i, env.obs_layout["opp0_since_seen"]][0]) == 0.0
+            else:
+                assert np.all(newest[:6] == cfg.mask_value)
+            seen_counts[vis] += 1
+            # Older entries are the previous observation's, shifted by one.
+            np.testing.assert_array_equal(h[O.ENTRY :], prev_hist[i, : -O.ENTRY])
+        prev_hist = np.asarray(obs[:, env.obs_layout["opp0_history"]])
+    assert seen_counts[True] > 0 and seen_counts[False] > 0
+
+
+def test_observation_fov_is_a_runtime_value(env):
+    obs, state = env.reset(jax.random.PRNGKey(3))
+    # Pursuer at the origin facing +x, evader right behind it: hidden nominally, seen at π.
+    state = place(env, state, [[0.0, 0.0, 1.5], [-2.0, 0.0, 1.5]], yaw=[0.0, 0.0])
+    f = jax.jit(env.step)
+    f(jax.random.PRNGKey(0), state, hover(env))
+    before = f._cache_size()
+    _, s1, _, _, info1 = f(jax.random.PRNGKey(0), state, hover(env))
+    o2, s2, _, _, info2 = f(
+        jax.random.PRNGKey(0),
+        env.with_params(state, obs_half_angle=jnp.float32(math.pi)),
+        hover(env),
+    )
+    assert f._cache_size() == before  # no recompilation
+    newest = lambda o: o[0, env.obs_layout["opp0_history"]][6]
+    assert float(newest(env.observe(s1))) == 0.0 and float(newest(o2)) == 1.0
+    # The reward and the in-FOV metric keep the nominal cone.
+    assert not bool(info1["in_fov"][0]) and not bool(info2["in_fov"][0])
+    assert float(info2["reward_terms"]["fov_dist"][0]) == 0.0
+
+
+@pytest.mark.parametrize("teams", [(1, 1), (2, 1), (3, 2)])
+def test_fov_core_is_zero_sum_and_penalties_nonpositive(teams):
+    env = PursuitEvasion(EnvConfig(num_pursuers=teams[0], num_evaders=teams[1], num_obstacles=2))
+    obs, state = batch_reset(env, jax.random.PRNGKey(4), 64)
+    state = jax.vmap(lambda s: env.with_params(s, obs_half_angle=jnp.float32(math.pi)))(state)
+    stepf = jax.jit(jax.vmap(env.step))
+    key = jax.random.PRNGKey(5)
+    nonzero_core = 0
+    for _ in range(40):
+        key, ka, ks = jax.random.split(key, 3)
+        acts = jax.random.uniform(ka, (64, env.num_agents, 4), minval=-1, maxval=1) * 0.5
+        obs, state, rew, done, info = stepf(jax.random.split(ks, 64), state, acts)
+        core = info["reward_terms"]["fov_dist"]
+        np.testing.assert_allclose(np.asarray(jnp.sum(core, axis=-1)), 0.0, atol=1e-5)
+        nonzero_core += int(jnp.sum(jnp.abs(core) > 0))
+        for name in ("speed", "edge", "close", "smooth", "out_of_bounds", "collision"):
+            assert bool(jnp.all(info["reward_terms"][name] <= 0.0)), name
+        np.testing.assert_allclose(
+            np.asarray(rew), np.asarray(sum(info["reward_terms"].values())), rtol=1e-5, atol=1e-5
+        )
+        assert obs.shape == (64, env.num_agents, env.obs_dim)
+    assert nonzero_core > 0
+
+
+_JITTED = {}
+
+
+def one_step(env, state, actions=None):
+    """One jitted step (compiled once per env)."""
+    f = _JITTED.setdefault(id(env), jax.jit(env.step))
+    return f(jax.random.PRNGKey(9), state, hover(env) if actions is None else actions)
+
+
+@pytest.fixture(scope="module")
+def open_env():
+    return PursuitEvasion(EnvConfig(num_obstacles=0, sim=EnvConfig().sim))
+
+
+def test_penalties_fire_only_in_their_regions(open_env):
+    env = open_env
+    _, state = env.reset(jax.random.PRNGKey(6))
+    calm = place(env, state, [[-1.0, 0.0, 1.5], [1.0, 0.5, 1.5]], yaw=[0.0, 0.0])
+    _, _, _, done, info = one_step(env, calm)
+    t = info["reward_terms"]
+    assert not bool(done)
+    for name in ("speed", "edge", "close", "out_of_bounds", "collision"):
+        assert bool(jnp.all(t[name] == 0.0)), name
+    assert float(t["fov_dist"][0]) > 0.0 and float(t["fov_dist"][1]) < 0.0  # evader ahead, seen
+    # Near a wall: only the edge cost of that agent.
+    edge = place(env, state, [[2.8, 0.0, 1.5], [0.0, 0.0, 1.5]])
+    t = one_step(env, edge)[4]["reward_terms"]
+    assert float(t["edge"][0]) < 0.0 and float(t["edge"][1]) == 0.0
+    # Too fast: only the speed cost of that agent.
+    fast = place(
+        env, state, [[-1.0, 0.0, 1.5], [1.0, 0.0, 1.5]], vel=[[0.0, 0.0, 0.0], [0.0, 7.0, 0.0]]
+    )
+    t = one_step(env, fast)[4]["reward_terms"]
+    assert float(t["speed"][1]) < 0.0 and float(t["speed"][0]) == 0.0
+    # Inside the safety distance but not colliding: both get the proximity cost.
+    close = place(env, state, [[0.0, 0.0, 1.5], [0.4, 0.0, 1.5]])
+    _, _, _, done, info = one_step(env, close)
+    assert bool(jnp.all(info["reward_terms"]["close"] < 0.0)) and not bool(done)
+    # Steady command: no smoothness cost; a jump: a cost.
+    assert float(one_step(env, calm)[4]["reward_terms"]["smooth"][0]) == 0.0
+    jump = hover(env).at[0, 1].set(1.0)
+    assert float(one_step(env, calm, jump)[4]["reward_terms"]["smooth"][0]) < 0.0
+
+
+def test_terminations(open_env):
+    env = open_env
+    _, state = env.reset(jax.random.PRNGKey(7))
+    out = place(env, state, [[3.2, 0.0, 1.5], [0.0, 0.0, 1.5]])
+    _, new, _, done, info = one_step(env, out)
+    assert bool(done) and bool(info["terminated"]) and not bool(info["truncated"])
+    assert (
+        float(info["reward_terms"]["out_of_bounds"][0]) < 0
+        and float(info["reward_terms"]["out_of_bounds"][1]) == 0
+    )
+    assert bool(info["episode"]["out_of_bounds"]) and int(new.t) == 0  # auto-reset
+    floor = place(env, state, [[0.0, 0.0, 0.001], [1.0, 0.0, 1.5]], vel=[[0, 0, -1.0], [0, 0, 0]])
+    assert bool(one_step(env, floor)[4]["terminated"])
+    hit = place(env, state, [[0.0, 0.0, 1.5], [0.15, 0.0, 1.5]])
+    _, _, _, done, info = one_step(env, hit)
+    assert bool(info["terminated"]) and bool(jnp.all(info["reward_terms"]["collision"] < 0))
+    assert bool(info["episode"]["capture"])
+    late = place(env, state, [[-1.0, 0.0, 1.5], [1.0, 0.0, 1.5]]).replace(
+        t=jnp.int32(env.cfg.episode_steps - 1)
+    )
+    _, new, _, done, info = one_step(env, late)
+    assert bool(done) and bool(info["truncated"]) and not bool(info["terminated"])
+    assert int(info["episode"]["length"]) == 1 and int(new.t) == 0
+    calm = place(env, state, [[-1.0, 0.0, 1.5], [1.0, 0.0, 1.5]])
+    _, _, _, done, info = one_step(env, calm)
+    assert not bool(done) and not bool(info["terminated"]) and not bool(info["truncated"])
+
+
+def test_obstacle_contact_terminates():
+    env = PursuitEvasion(EnvConfig(num_obstacles=1))
+    _, state = env.reset(jax.random.PRNGKey(8))
+    c = state.obstacles[0]
+    into = place(env, state, [[float(c[0]), float(c[1]), 0.5 * float(c[3])], [2.5, 2.5, 2.0]])
+    assert bool(one_step(env, into)[4]["terminated"])
+
+
+def test_spawns_respect_separation_and_obstacles():
+    env = PursuitEvasion(EnvConfig(num_obstacles=4))
+    _, state = batch_reset(env, jax.random.PRNGKey(10), 500)
+    d = jnp.linalg.norm(state.drones.pos[:, 0] - state.drones.pos[:, 1], axis=-1)
+    lo, hi = env.cfg.spawn_separation
+    assert float(jnp.mean((d >= lo - 1e-3) & (d <= hi + 1e-3))) > 0.98
+    gaps = jnp.linalg.norm(
+        state.obstacles[:, :, None, :2] - state.obstacles[:, None, :, :2], axis=-1
+    )
+    radii = state.obstacles[:, :, 2][:, :, None] + state.obstacles[:, :, 2][:, None, :]
+    off = ~jnp.eye(4, dtype=bool)
+    assert float(jnp.mean(jnp.all((gaps >= radii) | ~off, axis=(1, 2)))) > 0.98
+    assert bool(jnp.all(jnp.linalg.norm(state.drones.vel, axis=-1) == 0))
+
+
+def test_no_nan_over_1e5_random_steps_and_determinism():
+    env = PursuitEvasion(EnvConfig(num_obstacles=2))
+
+    @jax.jit
+    def run(key):
+        _, state = batch_reset(env, key, 500)
+
+        def body(state, k):
+            ka, ks = jax.random.split(k)
+            acts = jax.random.uniform(ka, (500, env.num_agents, 4), minval=-3, maxval=3)
+            obs, state, rew, done, info = jax.vmap(env.step)(jax.random.split(ks, 500), state, acts)
+            bad = ~jnp.all(jnp.isfinite(obs)) | ~jnp.all(jnp.isfinite(rew))
+            return state, (bad, jnp.sum(done), state.drones.pos[0])
+
+        return jax.lax.scan(body, state, jax.random.split(key, 200))[1]
+
+    bad, dones, traj = run(jax.random.PRNGKey(11))
+    assert not bool(jnp.any(bad)) and int(jnp.sum(dones)) > 0
+    _, _, traj2 = run(jax.random.PRNGKey(11))
+    np.testing.assert_array_equal(np.asarray(traj), np.asarray(traj2))
+
+
+def test_global_state_is_documented_size(env):
+    _, state = env.reset(jax.random.PRNGKey(12))
+    g = env.global_state(state)
+    assert g.shape == (env.num_agents, env.global_state_dim)
+    np.testing.assert_array_equal(g[:, -env.num_agents :], np.eye(env.num_agents))
+    np.testing.assert_array_equal(g[0, :3], state.drones.pos[0])
+
+
+def test_episode_metrics_on_a_scripted_episode():
+    """A hovering pair facing each other: the evader is in the pursuer's cone every step."""
+    env = PursuitEvasion(EnvConfig(episode_steps=30))
+    _, state = env.reset(
+        jax.random.PRNGKey(13), env.default_params().replace(randomization=jnp.float32(0.0))
+    )
+    state = place(env, state, [[-1.0, 0.0, 1.5], [1.0, 0.0, 1.5]], yaw=[0.0, math.pi])
+    f = jax.jit(env.step)
+    for _ in range(30):
+        _, state, _, done, info = f(jax.random.PRNGKey(0), state, hover(env))
+    assert bool(done) and bool(info["truncated"])
+    ep = info["episode"]
+    assert float(ep["in_fov_rate"]) == 1.0 and int(ep["length"]) == 30
+    assert abs(float(ep["mean_distance"]) - 2.0) < 1e-3
+    assert (
+        not bool(ep["capture"]) and not bool(ep["out_of_bounds"]) and float(ep["smoothness"]) == 0.0
+    )
