@@ -62,7 +62,7 @@ def test_mask_follows_visibility_step_by_step(env, step):
     key = jax.random.PRNGKey(2)
     seen_counts = {True: 0, False: 0}
     prev_hist = np.asarray(obs[:, env.obs_layout["opp0_history"]])
-    for t in range(150):
+    for _ in range(150):
         key, ka, ks = jax.random.split(key, 3)
         actions = sweep + 0.02 * jax.random.normal(ka, (2, 4))
         obs, state, _, done, _ = step(ks, state, actions)

@@ -2,17 +2,16 @@
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 from jax import Array
 
 from agilepe.env.config import EnvConfig
 
-CANDIDATES = 16
-"""Rejection-sampling candidates per obstacle; the last one is taken if none fits."""
 
-SPAWN_CANDIDATES = 8
-"""Proposals per spawn (most fit at once: evaders are proposed at the right distance)."""
+def spawn_candidates(cfg: EnvConfig) -> int:
+    """Proposals per spawn: most fit at once (evaders are proposed at the right distance);
+    obstacles take room, so more proposals are made when there are any."""
+    return 4 if cfg.num_obstacles == 0 else 8
 
 
 def lower_upper(cfg: EnvConfig) -> tuple[Array, Array]:
@@ -39,22 +38,57 @@ def _first_valid(candidates: Array, ok: Array) -> Array:
     return candidates[idx]
 
 
-def place_obstacles(key: Array, cfg: EnvConfig) -> Array:
-    """Random non-overlapping cylinders (K, 4) as [x, y, radius, height]."""
+def obstacle_grid(cfg: EnvConfig) -> int:
+    """Cells per side of the placement grid: each cell fits the largest cylinder plus the gap."""
+    cell = 2.0 * cfg.obstacle_radius[1] + cfg.obstacle_gap
+    return max(int(min(cfg.arena[:2]) // cell), 1)
+
+
+def obstacle_uniforms(cfg: EnvConfig) -> int:
+    """How many uniform numbers :func:`place_obstacles` consumes."""
+    return 0 if cfg.num_obstacles == 0 else obstacle_grid(cfg) ** 2 + 4 * cfg.num_obstacles
+
+
+def _distinct_cells(u: Array, cells: int) -> Array:
+    """len(u) distinct cell indices drawn uniformly without replacement (no sort: a sort
+    under vmap is slow on a CPU, while these few masked reductions fuse)."""
+    free = jnp.ones(cells, jnp.float32)
+    ids = jnp.arange(cells)
+    # Prefix counts as a product with a triangular matrix: batched, it is one small matmul.
+    tri = jnp.triu(jnp.ones((cells, cells), jnp.float32))
+    picked = []
+    for i in range(u.shape[0]):
+        rank = jnp.minimum(jnp.floor(u[i] * (cells - i)), cells - i - 1)
+        c = jnp.argmax((free @ tri > rank) & (free > 0))
+        picked.append(c)
+        free = free * (ids != c)
+    return jnp.stack(picked)
+
+
+def place_obstacles(u: Array, cfg: EnvConfig) -> Array:
+    """Random non-overlapping cylinders (K, 4) as [x, y, radius, height] from uniforms `u`.
+
+    K distinct cells of a grid are drawn uniformly without replacement, and each cylinder is placed
+    uniformly inside its cell, kept half a gap from the cell's edges: no two can overlap, and
+    unlike rejection sampling the cost is fixed, which matters since the auto-reset runs
+    every step.
+    """
     k = cfg.num_obstacles
     if k == 0:
         return jnp.zeros((0, 4), jnp.float32)
+    g = obstacle_grid(cfg)
+    cells = _distinct_cells(u[:k], g * g)
+    v = u[g * g :].reshape(k, 4)
     lo, hi = lower_upper(cfg)
-    placed = jnp.zeros((k, 4), jnp.float32)
-    for i in range(k):
-        key, kr, kh, kxy = jax.random.split(key, 4)
-        r = jax.random.uniform(kr, (), minval=cfg.obstacle_radius[0], maxval=cfg.obstacle_radius[1])
-        h = jax.random.uniform(kh, (), minval=cfg.obstacle_height[0], maxval=cfg.obstacle_height[1])
-        xy = jax.random.uniform(kxy, (CANDIDATES, 2), minval=lo[:2] + r, maxval=hi[:2] - r)
-        gap = jnp.linalg.norm(xy[:, None, :] - placed[None, :i, :2], axis=-1)
-        ok = jnp.all(gap >= r + placed[None, :i, 2] + cfg.obstacle_gap, axis=-1)
-        placed = placed.at[i].set(jnp.concatenate([_first_valid(xy, ok), jnp.stack([r, h])]))
-    return placed
+    size = (hi[:2] - lo[:2]) / g
+    r_lo, r_hi = cfg.obstacle_radius
+    h_lo, h_hi = cfg.obstacle_height
+    r = r_lo + v[:, 2] * (r_hi - r_lo)
+    h = h_lo + v[:, 3] * (h_hi - h_lo)
+    corner = lo[:2] + size * jnp.stack([cells % g, cells // g], -1)
+    pad = r[:, None] + 0.5 * cfg.obstacle_gap
+    xy = corner + pad + v[:, :2] * jnp.maximum(size - 2.0 * pad, 0.0)
+    return jnp.concatenate([xy, r[:, None], h[:, None]], axis=-1)
 
 
 def clear_of_obstacles(pos: Array, cylinders: Array, margin: float) -> Array:
@@ -71,12 +105,19 @@ def inside_obstacle(pos: Array, cylinders: Array, radius: float) -> Array:
     return ~clear_of_obstacles(pos, cylinders, radius)
 
 
-def spawn_positions(key: Array, cfg: EnvConfig, cylinders: Array) -> Array:
+def spawn_uniforms(cfg: EnvConfig) -> int:
+    """How many uniform numbers :func:`spawn_positions` consumes."""
+    return cfg.num_agents * spawn_candidates(cfg) * 4
+
+
+def spawn_positions(u: Array, cfg: EnvConfig, cylinders: Array) -> Array:
     """Pursuer then evader positions (A, 3) inside the spawn box, clear of obstacles.
 
+    `u` holds :func:`spawn_uniforms` uniform numbers in [0, 1).
+
     Pursuers are uniform in the box. Each evader is proposed at a distance drawn from
-    `spawn_separation` and a random bearing from a random pursuer, so most proposals already
-    have the right separation; a proposal is kept if it is inside the box, clear of obstacles
+    `spawn_separation` from a random pursuer, at a bearing within ±135° of the direction to the
+    arena centre, so most proposals already have the right separation; a proposal is kept if it is inside the box, clear of obstacles
     and at least the safety distance from every earlier spawn (the last one otherwise).
     """
     lo, hi = lower_upper(cfg)
@@ -85,8 +126,7 @@ def spawn_positions(key: Array, cfg: EnvConfig, cylinders: Array) -> Array:
     box_hi = jnp.array([hi[0] - m, hi[1] - m, cfg.spawn_height[1]])
     clearance = cfg.obstacle_gap + cfg.drone_radius
     n, a = cfg.num_pursuers, cfg.num_agents
-    # One draw for everything: a few large PRNG calls are much cheaper than many small ones.
-    u = jax.random.uniform(key, (a, SPAWN_CANDIDATES, 4))
+    u = u.reshape(a, spawn_candidates(cfg), 4)
     placed: list[Array] = []
     for i in range(a):
         ui = u[i]
@@ -95,8 +135,10 @@ def spawn_positions(key: Array, cfg: EnvConfig, cylinders: Array) -> Array:
         else:
             s_lo, s_hi = cfg.spawn_separation
             dist = s_lo + ui[:, 0] * (s_hi - s_lo)
-            bearing = 2.0 * jnp.pi * ui[:, 1]
             anchor = jnp.stack(placed[:n])[jnp.minimum((ui[:, 3] * n).astype(jnp.int32), n - 1)]
+            # Bearings within ±135° of the direction to the arena centre: few land outside.
+            centre = jnp.arctan2(-anchor[:, 1], -anchor[:, 0])
+            bearing = centre + 0.75 * jnp.pi * (2.0 * ui[:, 1] - 1.0)
             z = box_lo[2] + ui[:, 2] * (box_hi[2] - box_lo[2])
             dz = z - anchor[:, 2]
             horiz = jnp.sqrt(jnp.maximum(dist * dist - dz * dz, 0.0))
@@ -118,5 +160,6 @@ def spawn_positions(key: Array, cfg: EnvConfig, cylinders: Array) -> Array:
                 ok &= (nearest >= cfg.spawn_separation[0] - 1e-4) & (
                     nearest <= cfg.spawn_separation[1] + 1e-4
                 )
-        placed.append(_first_valid(cand, ok))
+        # If no proposal fits, the last one, clamped into the box (never outside the arena).
+        placed.append(jnp.clip(_first_valid(cand, ok), box_lo, box_hi))
     return jnp.stack(placed)

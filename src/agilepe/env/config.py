@@ -99,6 +99,13 @@ class EnvConfig(Validated):
             raise ConfigError(
                 f"spawn_margin = {self.spawn_margin} leaves no room in arena {self.arena!r}"
             )
+        cell = 2.0 * self.obstacle_radius[1] + self.obstacle_gap
+        cells = int(min(self.arena[:2]) // cell) ** 2
+        if self.num_obstacles > cells:
+            raise ConfigError(
+                f"num_obstacles = {self.num_obstacles} does not fit: at most {cells} cylinders of radius "
+                f"{self.obstacle_radius[1]} with gap {self.obstacle_gap} in arena {self.arena[:2]}"
+            )
         if self.safety_distance < self.collision_distance:
             raise ConfigError("safety_distance must be >= collision_distance")
 

@@ -18,6 +18,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 from jax import Array
 
@@ -27,6 +28,7 @@ from agilepe.env.config import EnvConfig
 from agilepe.env.reward import RewardWeights
 from agilepe.env.visibility import in_cone, segment_blocked
 from agilepe.sim import quaternion as Q
+from agilepe.sim import randomization
 from agilepe.sim.commands import hover_action
 
 
@@ -81,6 +83,23 @@ class EnvState:
     """Runtime values."""
 
 
+def uniform16(key: Array, n: int) -> Array:
+    """n uniform numbers in [0, 1) at 16-bit resolution, two per 32-bit PRNG word.
+
+    Spawn points, headings and dynamics parameters need no finer grid than 1/65536 (0.1 mm
+    across the arena), and the PRNG is the largest cost of the auto-reset on a CPU.
+    """
+    bits = jax.random.bits(key, ((n + 1) // 2,), jnp.uint32)
+    halves = jnp.concatenate([bits & 0xFFFF, bits >> 16])[:n]
+    return (halves.astype(jnp.float32) + 0.5) / 65536.0
+
+
+def take(x: Array, index: np.ndarray) -> Array:
+    """x[index] for a static NumPy index table, as slices: under vmap a gather with constant
+    indices stays a gather on the CPU, while slices fuse into the surrounding arithmetic."""
+    return jnp.stack([jnp.stack([x[j] for j in row]) for row in index])
+
+
 class PursuitEvasion:
     """N-vs-M quadrotor pursuit-evasion in a 6 × 6 × 3 m arena (1 vs 1 by default)."""
 
@@ -91,7 +110,7 @@ class PursuitEvasion:
         self.num_agents = self.cfg.num_agents
         self.obs_layout = observation.layout(self.cfg)
         self.obs_dim = observation.obs_dim(self.cfg)
-        self._tables = {k: jnp.asarray(v) for k, v in observation.team_tables(self.cfg).items()}
+        self._tables = observation.team_tables(self.cfg)
         self.nominal_half_angle = math.radians(self.cfg.fov_half_angle)
 
     # ----- runtime parameters -------------------------------------------------------------
@@ -118,16 +137,23 @@ class PursuitEvasion:
 
     def _initial_state(self, key: Array, params: EnvParams) -> EnvState:
         cfg = self.cfg
-        k_obs, k_spawn, k_yaw, k_dr = jax.random.split(key, 4)
-        obstacles = arena.place_obstacles(k_obs, cfg)
-        pos = arena.spawn_positions(k_spawn, cfg, obstacles)
-        yaw = jax.random.uniform(k_yaw, (self.num_agents,), minval=-jnp.pi, maxval=jnp.pi)
+        a = self.num_agents
+        # One PRNG call for obstacles, spawns, headings and dynamics parameters: on a CPU the
+        # auto-reset runs every step, and a few large draws cost far less than many small ones.
+        sizes = [
+            arena.obstacle_uniforms(cfg),
+            arena.spawn_uniforms(cfg),
+            a * randomization.UNIFORMS_PER_DRONE,
+            a,
+        ]
+        u_obs, u_spawn, u_dyn, u_yaw = jnp.split(uniform16(key, sum(sizes)), np.cumsum(sizes)[:-1])
+        obstacles = arena.place_obstacles(u_obs, cfg)
+        pos = arena.spawn_positions(u_spawn, cfg, obstacles)
+        dyn = randomization.sample_from_uniform(u_dyn.reshape(a, -1), cfg.sim, params.randomization)
+        yaw = jnp.pi * (2.0 * u_yaw - 1.0)
         zeros = jnp.zeros_like(yaw)
-        drones = sim.reset(
-            k_dr, cfg.sim, pos, Q.from_euler(zeros, zeros, yaw), strength=params.randomization
-        )
-        a, o = self.num_agents, cfg.max_opponents
-        m = self.num_evaders
+        drones = sim.reset(key, cfg.sim, pos, Q.from_euler(zeros, zeros, yaw), params=dyn)
+        o, m = cfg.max_opponents, self.num_evaders
         state = EnvState(
             drones=drones,
             obstacles=obstacles,
@@ -154,8 +180,7 @@ class PursuitEvasion:
     def _opponent_geometry(self, state: EnvState):
         """Opponent positions (A, O, 3), observation visibility (A, O), nominal visibility (A, O)."""
         d = state.drones
-        opp = self._tables["opp"]
-        tgt = d.pos[opp]
+        tgt = take(d.pos, self._tables["opp"])
         pos = jnp.broadcast_to(d.pos[:, None, :], tgt.shape)
         quat = jnp.broadcast_to(d.quat[:, None, :], (*tgt.shape[:-1], 4))
         free = ~segment_blocked(pos, tgt, state.obstacles) & self._tables["opp_ok"]
@@ -168,7 +193,9 @@ class PursuitEvasion:
         """Push this step's (masked) opponent entries into the history window."""
         d = state.drones
         opp = self._tables["opp"]
-        rel = jnp.concatenate([d.pos[opp] - d.pos[:, None], d.vel[opp] - d.vel[:, None]], axis=-1)
+        rel = jnp.concatenate(
+            [take(d.pos, opp) - d.pos[:, None], take(d.vel, opp) - d.vel[:, None]], axis=-1
+        )
         rel = jnp.where(vis_obs[..., None], rel, self.cfg.mask_value)
         entry = jnp.concatenate([rel, vis_obs[..., None].astype(rel.dtype)], axis=-1)
         history = jnp.concatenate([entry, state.history[..., : -observation.ENTRY]], axis=-1)
@@ -192,7 +219,9 @@ class PursuitEvasion:
             parts += [state.history[:, o], state.since_seen[:, o : o + 1], present[:, o : o + 1]]
         if cfg.max_opponents > 1:
             mate = t["mate"]
-            rel = jnp.concatenate([d.pos[mate] - d.pos[:, None], d.vel[mate] - d.vel[:, None]], -1)
+            rel = jnp.concatenate(
+                [take(d.pos, mate) - d.pos[:, None], take(d.vel, mate) - d.vel[:, None]], -1
+            )
             ok = t["mate_ok"][..., None]
             parts.append(
                 jnp.concatenate([jnp.where(ok, rel, 0.0), ok.astype(jnp.float32)], -1).reshape(

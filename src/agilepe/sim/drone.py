@@ -38,11 +38,14 @@ def reset(
     quat: Array,
     vel: Array | None = None,
     strength: Array | float = 1.0,
+    params: DroneParams | None = None,
 ) -> DroneState:
-    """Drones at the given pose, actuator settled on hover, parameters freshly sampled."""
+    """Drones at the given pose, actuator settled on hover, parameters freshly sampled from
+    `key` (or the given `params`)."""
     pos = jnp.asarray(pos, jnp.float32)
     shape = pos.shape[:-1]
-    params = randomization.sample(key, cfg, shape, strength)
+    if params is None:
+        params = randomization.sample(key, cfg, shape, strength)
     # Settled on the thrust that hovers *this* drone (its scale and gain), at zero rates.
     hover_t = cfg.gravity / (params.thrust_scale * params.thrust_gain)
     cmd = jnp.concatenate([hover_t[..., None], jnp.zeros((*shape, 3), jnp.float32)], -1)

@@ -61,6 +61,10 @@ def nominal(cfg: SimConfig, shape: tuple[int, ...] = ()) -> DroneParams:
     )
 
 
+UNIFORMS_PER_DRONE = 10
+"""Uniform numbers one drone's parameters are made from (see :func:`sample_from_uniform`)."""
+
+
 def sample(
     key: Array, cfg: SimConfig, shape: tuple[int, ...] = (), strength: Array | float = 1.0
 ) -> DroneParams:
@@ -68,30 +72,35 @@ def sample(
 
     `strength` is a runtime value, so a curriculum can ramp it without recompiling.
     """
+    if not cfg.randomization.enabled:
+        return nominal(cfg, shape)
+    # One PRNG call for all parameters: many small calls cost several times more on a CPU.
+    u = jax.random.uniform(key, (*shape, UNIFORMS_PER_DRONE))
+    return sample_from_uniform(u, cfg, strength)
+
+
+def sample_from_uniform(u: Array, cfg: SimConfig, strength: Array | float = 1.0) -> DroneParams:
+    """Parameters from uniform numbers u (…, 10) in [0, 1): a deterministic map, for callers
+    that draw their randomness in one go."""
     r = cfg.randomization
+    shape = u.shape[:-1]
     if not r.enabled:
         return nominal(cfg, shape)
     s = jnp.clip(jnp.asarray(strength, jnp.float32), 0.0, 1.0)
-    k = jax.random.split(key, 6)
+    sym = lambda x, err: 1.0 + s * err * (2.0 * x - 1.0)
 
-    def sym(key, err, sub_shape=()):
-        return 1.0 + s * err * jax.random.uniform(
-            key, (*shape, *sub_shape), minval=-1.0, maxval=1.0
-        )
-
-    def delay(key, tau, jitter):
-        d = tau * sym(key, jitter) / cfg.sub_dt
+    def delay(x, tau, jitter):
+        d = tau * sym(x, jitter) / cfg.sub_dt
         return jnp.clip(jnp.round(d), 0, max_delay_substeps(cfg)).astype(jnp.int32)
 
     lo, hi = r.drag_range
-    drag = s * jax.random.uniform(k[1], (*shape, 3), minval=lo, maxval=hi)
     return DroneParams(
-        thrust_scale=sym(k[0], r.thrust_scale_error),
-        drag=drag,
-        thrust_gain=sym(k[2], r.thrust_gain_error),
-        rate_gain=sym(k[3], r.rate_gain_error, (3,)),
-        thrust_delay=delay(k[4], cfg.actuator.thrust_delay, r.thrust_delay_jitter),
-        rate_delay=delay(k[5], cfg.actuator.rate_delay, r.rate_delay_jitter),
+        thrust_scale=sym(u[..., 0], r.thrust_scale_error),
+        drag=s * (lo + (hi - lo) * u[..., 1:4]),
+        thrust_gain=sym(u[..., 4], r.thrust_gain_error),
+        rate_gain=sym(u[..., 5:8], r.rate_gain_error),
+        thrust_delay=delay(u[..., 8], cfg.actuator.thrust_delay, r.thrust_delay_jitter),
+        rate_delay=delay(u[..., 9], cfg.actuator.rate_delay, r.rate_delay_jitter),
     )
 
 
