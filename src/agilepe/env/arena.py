@@ -33,9 +33,15 @@ def boundary_distances(pos: Array, cfg: EnvConfig) -> Array:
 
 
 def _first_valid(candidates: Array, ok: Array) -> Array:
-    """The first candidate whose `ok` is True (the last one if none is)."""
-    idx = jnp.where(jnp.any(ok), jnp.argmax(ok), ok.shape[0] - 1)
-    return candidates[idx]
+    """The first candidate whose `ok` is True (the last one if none is).
+
+    A backwards chain of selects: under vmap an indexed read would be a gather, a slow pass
+    of its own on a CPU.
+    """
+    out = candidates[-1]
+    for i in range(candidates.shape[0] - 2, -1, -1):
+        out = jnp.where(ok[i], candidates[i], out)
+    return out
 
 
 def obstacle_grid(cfg: EnvConfig) -> int:
@@ -54,12 +60,15 @@ def _distinct_cells(u: Array, cells: int) -> Array:
     under vmap is slow on a CPU, while these few masked reductions fuse)."""
     free = jnp.ones(cells, jnp.float32)
     ids = jnp.arange(cells)
-    # Prefix counts as a product with a triangular matrix: batched, it is one small matmul.
-    tri = jnp.triu(jnp.ones((cells, cells), jnp.float32))
     picked = []
     for i in range(u.shape[0]):
         rank = jnp.minimum(jnp.floor(u[i] * (cells - i)), cells - i - 1)
-        c = jnp.argmax((free @ tri > rank) & (free > 0))
+        # Prefix counts unrolled: batched, cumsum and tiny matmuls are slow passes on a CPU.
+        run, prefix = 0.0, []
+        for j in range(cells):
+            run = run + free[j]
+            prefix.append(run)
+        c = jnp.argmax((jnp.stack(prefix) > rank) & (free > 0))
         picked.append(c)
         free = free * (ids != c)
     return jnp.stack(picked)
@@ -117,8 +126,9 @@ def spawn_positions(u: Array, cfg: EnvConfig, cylinders: Array) -> Array:
 
     Pursuers are uniform in the box. Each evader is proposed at a distance drawn from
     `spawn_separation` from a random pursuer, at a bearing within ±135° of the direction to the
-    arena centre, so most proposals already have the right separation; a proposal is kept if it is inside the box, clear of obstacles
-    and at least the safety distance from every earlier spawn (the last one otherwise).
+    arena centre, so most proposals already have the right separation. A proposal is kept if
+    it is inside the box, clear of obstacles and at least the safety distance from every
+    earlier spawn (else the last one, clamped into the box).
     """
     lo, hi = lower_upper(cfg)
     m = cfg.spawn_margin
@@ -135,10 +145,13 @@ def spawn_positions(u: Array, cfg: EnvConfig, cylinders: Array) -> Array:
         else:
             s_lo, s_hi = cfg.spawn_separation
             dist = s_lo + ui[:, 0] * (s_hi - s_lo)
-            anchor = jnp.stack(placed[:n])[jnp.minimum((ui[:, 3] * n).astype(jnp.int32), n - 1)]
+            which = jnp.minimum((ui[:, 3] * n).astype(jnp.int32), n - 1)
+            anchor = jnp.broadcast_to(placed[0], (ui.shape[0], 3))
+            for j in range(1, n):
+                anchor = jnp.where((which == j)[:, None], placed[j], anchor)
             # Bearings within ±135° of the direction to the arena centre: few land outside.
-            centre = jnp.arctan2(-anchor[:, 1], -anchor[:, 0])
-            bearing = centre + 0.75 * jnp.pi * (2.0 * ui[:, 1] - 1.0)
+            toward = jnp.arctan2(-anchor[:, 1], -anchor[:, 0])
+            bearing = toward + 0.75 * jnp.pi * (2.0 * ui[:, 1] - 1.0)
             z = box_lo[2] + ui[:, 2] * (box_hi[2] - box_lo[2])
             dz = z - anchor[:, 2]
             horiz = jnp.sqrt(jnp.maximum(dist * dist - dz * dz, 0.0))

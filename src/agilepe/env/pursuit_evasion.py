@@ -242,8 +242,17 @@ class PursuitEvasion:
         pos = state.drones.pos
         gap = jnp.linalg.norm(pos[:, None, :2] - cyl[None, :, :2], axis=-1) - cyl[None, :, 2]
         k = min(k_obs, cyl.shape[0])
-        _, idx = jax.lax.top_k(-gap, k)
-        near = cyl[idx]
+        # k rounds of "take the nearest, then rule it out", as elementwise selects: under
+        # vmap, top_k, gathers and tiny matmuls each cost a slow pass of their own on a CPU.
+        chosen = []
+        for _ in range(k):
+            best = jnp.argmin(gap, axis=-1)
+            pick = jnp.zeros((a, 4))
+            for j in range(cyl.shape[0]):
+                pick = jnp.where((best == j)[:, None], cyl[j], pick)
+            chosen.append(pick)
+            gap = jnp.where(jnp.arange(cyl.shape[0]) == best[:, None], jnp.inf, gap)
+        near = jnp.stack(chosen, axis=1)
         rows = jnp.concatenate(
             [near[..., :2] - pos[:, None, :2], near[..., 2:], jnp.ones((a, k, 1))], -1
         )
