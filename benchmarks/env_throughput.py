@@ -2,7 +2,8 @@
 
 Full pipeline per step: command map, actuator model, domain randomization, RK4, visibility
 (cone + occlusion), observation with history, every reward term, termination and auto-reset.
-A jitted `lax.scan` of K steps over N vmapped arenas; median and best of timed repeats.
+A jitted `lax.scan` of K `batch_step`s over N arenas, the random actions drawn beforehand;
+median and best of timed repeats (compilation excluded).
 
     python benchmarks/env_throughput.py [--sizes 256 2048 16384] [--obstacles 0 4] [--json]
 """
@@ -18,7 +19,7 @@ import time
 import jax
 import jax.numpy as jnp
 
-from agilepe.env import EnvConfig, PursuitEvasion, batch_reset
+from agilepe.env import EnvConfig, PursuitEvasion, batch_reset, batch_step
 
 
 def measure(n: int, obstacles: int, steps: int, repeats: int) -> dict:
@@ -32,7 +33,7 @@ def measure(n: int, obstacles: int, steps: int, repeats: int) -> dict:
             state, done_count = carry
             ka, ks = jax.random.split(k)
             actions = jax.random.uniform(ka, (n, env.num_agents, 4), minval=-1.0, maxval=1.0)
-            obs, state, rew, done, _ = jax.vmap(env.step)(jax.random.split(ks, n), state, actions)
+            obs, state, rew, done, _ = batch_step(env, ks, state, actions)
             return (state, done_count + jnp.sum(done)), jnp.sum(obs[:, 0, 0]) + jnp.sum(rew)
 
         (state, dones), check = jax.lax.scan(body, (state, 0), jax.random.split(key, steps))

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from agilepe.env import EnvConfig, PursuitEvasion, batch_reset
+from agilepe.env import EnvConfig, PursuitEvasion, batch_reset, batch_step
 from agilepe.env import observation as O
 from agilepe.env.visibility import in_cone, segment_blocked
 from agilepe.sim import hover_action
@@ -277,3 +277,39 @@ def test_episode_metrics_on_a_scripted_episode():
     assert (
         not bool(ep["capture"]) and not bool(ep["out_of_bounds"]) and float(ep["smoothness"]) == 0.0
     )
+
+
+@pytest.mark.parametrize("max_resets", [None, 1])
+def test_batch_step_resets_exactly_the_finished_arenas(max_resets):
+    """Both paths of batch_step (gather-reset-scatter, and reset-all-and-select when more
+    arenas finish than there are reset slots) keep running arenas and restart finished ones."""
+    env = PursuitEvasion(EnvConfig())
+    b = 64
+    _, state = batch_reset(env, jax.random.PRNGKey(14), b)
+    # Push a few arenas out of the arena so that they terminate on this step.
+    out = jnp.zeros(b, bool).at[jnp.array([3, 17, 40])].set(True)
+    pos = jnp.where(
+        out[:, None, None], jnp.array([[3.5, 0.0, 1.5], [0.0, 0.0, 1.5]]), state.drones.pos
+    )
+    state = state.replace(drones=state.drones.replace(pos=pos))
+    acts = jnp.broadcast_to(hover(env), (b, 2, 4))
+    f = jax.jit(lambda k, s, a: batch_step(env, k, s, a, max_resets=max_resets))
+    obs, new, rew, done, info = f(jax.random.PRNGKey(15), state, acts)
+    np.testing.assert_array_equal(np.asarray(done), np.asarray(out))
+    plain, _, _, _ = jax.vmap(env.advance)(state, acts)
+    keep = ~np.asarray(done)
+    np.testing.assert_array_equal(
+        np.asarray(new.drones.pos)[keep], np.asarray(plain.drones.pos)[keep]
+    )
+    assert np.all(np.asarray(new.t)[~keep] == 0) and np.all(np.asarray(new.t)[keep] == 1)
+    assert not np.any(np.asarray(jax.vmap(lambda p: arena_oob(p, env))(new.drones.pos)))
+    np.testing.assert_allclose(np.asarray(obs), np.asarray(jax.vmap(env.observe)(new)))
+    # Fresh episodes differ from one another.
+    fresh = np.asarray(new.drones.pos)[~keep]
+    assert len({tuple(np.round(p.ravel(), 4)) for p in fresh}) == len(fresh)
+
+
+def arena_oob(pos, env):
+    from agilepe.env import arena
+
+    return jnp.any(arena.out_of_bounds(pos, env.cfg))

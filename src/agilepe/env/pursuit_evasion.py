@@ -26,7 +26,7 @@ from agilepe import sim
 from agilepe.env import arena, observation, reward
 from agilepe.env.config import EnvConfig
 from agilepe.env.reward import RewardWeights
-from agilepe.env.visibility import in_cone, segment_blocked
+from agilepe.env.visibility import cone_cosine, segment_blocked, within
 from agilepe.sim import quaternion as Q
 from agilepe.sim import randomization
 from agilepe.sim.commands import hover_action
@@ -185,8 +185,9 @@ class PursuitEvasion:
         quat = jnp.broadcast_to(d.quat[:, None, :], (*tgt.shape[:-1], 4))
         free = ~segment_blocked(pos, tgt, state.obstacles) & self._tables["opp_ok"]
         rng = self.cfg.detection_range
-        vis_obs = in_cone(pos, quat, tgt, state.params.obs_half_angle, rng) & free
-        vis_nom = in_cone(pos, quat, tgt, self.nominal_half_angle, rng) & free
+        cos_angle, dist = cone_cosine(pos, quat, tgt)
+        vis_obs = within(cos_angle, dist, state.params.obs_half_angle, rng) & free
+        vis_nom = within(cos_angle, dist, self.nominal_half_angle, rng) & free
         return tgt, vis_obs, vis_nom
 
     def _perceive(self, state: EnvState, vis_obs: Array) -> EnvState:
@@ -284,6 +285,17 @@ class PursuitEvasion:
 
     def step(self, key: Array, state: EnvState, actions: Array):
         """Advance one control step; auto-resets a finished arena with `key`."""
+        stepped, total, done, info = self.advance(state, actions)
+        fresh = self._initial_state(key, state.params)
+        state = jax.tree.map(lambda r, x: jnp.where(done, r, x), fresh, stepped)
+        return self.observe(state), state, total, done, info
+
+    def advance(self, state: EnvState, actions: Array):
+        """One control step without the auto-reset: (state, reward, done, info).
+
+        The returned state is the end of the step even when `done`; :meth:`step` and
+        :func:`batch_step` replace finished arenas with fresh episodes.
+        """
         cfg = self.cfg
         n = self.num_pursuers
         w = state.params.reward
@@ -349,9 +361,7 @@ class PursuitEvasion:
                 "smoothness": stats.smooth / steps,
             },
         }
-        fresh = self._initial_state(key, state.params)
-        state = jax.tree.map(lambda r, x: jnp.where(done, r, x), fresh, stepped)
-        return self.observe(state), state, total, done, info
+        return stepped, total, done, info
 
     # ----- helpers for users ------------------------------------------------------------
 
@@ -375,10 +385,40 @@ def _batch_reset_jit(env: PursuitEvasion, keys: Array, params: EnvParams):
     return jax.vmap(lambda k: env.reset(k, params))(keys)
 
 
-def batch_step(env: PursuitEvasion, key: Array, state: EnvState, actions: Array):
-    """Step a batch of arenas at once (vmapped); actions (B, A, 4)."""
-    keys = jax.random.split(key, actions.shape[0])
-    return jax.vmap(env.step)(keys, state, actions)
+def batch_step(
+    env: PursuitEvasion, key: Array, state: EnvState, actions: Array, max_resets: int | None = None
+):
+    """Step a batch of B arenas (actions (B, A, 4)); finished arenas start fresh episodes.
+
+    Same contract as `jax.vmap(env.step)`, but cheaper: a vmapped step must sample a fresh
+    episode for every arena every step (a select cannot skip work), while here only the
+    arenas that finished are reset. Up to `max_resets` (default B/32) finished arenas are
+    gathered, reset and scattered back; on a step where more finish (e.g. a batch started
+    together reaching the time limit) every arena is reset and selected, as vmap would.
+    Fresh episodes are drawn from `key` per reset slot, so the run is deterministic but its
+    episodes differ from those of `jax.vmap(env.step)`.
+    """
+    b = actions.shape[0]
+    r = max(1, b // 32) if max_resets is None else max(1, min(max_resets, b))
+    stepped, reward, done, info = jax.vmap(env.advance)(state, actions)
+
+    def some(stepped):
+        idx = jnp.nonzero(done, size=r, fill_value=b)[0]
+        params = jax.tree.map(lambda p: p[jnp.minimum(idx, b - 1)], stepped.params)
+        fresh = jax.vmap(env._initial_state)(jax.random.split(key, r), params)
+        return jax.tree.map(lambda s, f: s.at[idx].set(f, mode="drop"), stepped, fresh)
+
+    def every(stepped):
+        fresh = jax.vmap(env._initial_state)(jax.random.split(key, b), stepped.params)
+        return jax.tree.map(lambda f, s: jnp.where(_expand(done, s), f, s), fresh, stepped)
+
+    state = jax.lax.cond(jnp.sum(done) <= r, some, every, stepped)
+    return jax.vmap(env.observe)(state), state, reward, done, info
+
+
+def _expand(mask: Array, x: Array) -> Array:
+    """A (B,) mask shaped to broadcast against x (B, …)."""
+    return mask.reshape(mask.shape + (1,) * (x.ndim - 1))
 
 
 __all__ = ["EnvParams", "EnvState", "EpisodeStats", "PursuitEvasion", "batch_reset", "batch_step"]

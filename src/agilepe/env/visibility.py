@@ -8,6 +8,21 @@ from jax import Array
 from agilepe.sim import quaternion as Q
 
 
+def cone_cosine(pos: Array, quat: Array, target: Array) -> tuple[Array, Array]:
+    """(cosine of the angle between body +x and the direction to `target`, distance)."""
+    d = target - pos
+    dist = jnp.linalg.norm(d, axis=-1)
+    forward = Q.rotate(quat, jnp.broadcast_to(jnp.array([1.0, 0.0, 0.0], pos.dtype), pos.shape))
+    return jnp.sum(forward * d, axis=-1) / jnp.maximum(dist, 1e-9), dist
+
+
+def within(
+    cos_angle: Array, dist: Array, half_angle: Array | float, max_range: Array | float
+) -> Array:
+    """Cone test from :func:`cone_cosine`'s output; `half_angle` ≥ π sees all around."""
+    return (cos_angle >= jnp.cos(jnp.minimum(half_angle, jnp.pi))) & (dist <= max_range)
+
+
 def in_cone(
     pos: Array, quat: Array, target: Array, half_angle: Array | float, max_range: Array | float
 ) -> Array:
@@ -15,12 +30,7 @@ def in_cone(
 
     The cone's axis is the body +x axis; `half_angle` in radians (≥ π sees all around).
     """
-    d = target - pos
-    dist = jnp.linalg.norm(d, axis=-1)
-    forward = Q.rotate(quat, jnp.broadcast_to(jnp.array([1.0, 0.0, 0.0], pos.dtype), pos.shape))
-    cos_angle = jnp.sum(forward * d, axis=-1) / jnp.maximum(dist, 1e-9)
-    inside = cos_angle >= jnp.cos(jnp.minimum(half_angle, jnp.pi))
-    return inside & (dist <= max_range)
+    return within(*cone_cosine(pos, quat, target), half_angle, max_range)
 
 
 def segment_blocked(a: Array, b: Array, cylinders: Array) -> Array:
