@@ -111,23 +111,6 @@ def substep(window: Window, output: Comps, j: Array | int, cfg: SimConfig) -> tu
     return out, tuple(o * g for o, g in zip(out, window.gain))
 
 
-def respond(
-    state: ActuatorState, command: Array, params: DroneParams, cfg: SimConfig
-) -> tuple[ActuatorState, Array]:
-    """Feed one control command (…, 4); return the new state and the applied inputs (n, …, 4).
-
-    The applied [T, ωx, ωy, ωz] per sub-step include the gains (the thrust scale is a mass
-    property and is applied by the dynamics, not here).
-    """
-    hist, window = begin_step(state, command, params, cfg)
-    out = split4(state.output)
-    applied = []
-    for j in range(cfg.substeps):
-        out, u = substep(window, out, j, cfg)
-        applied.append(jnp.stack(u, axis=-1))
-    return ActuatorState(history=hist, output=jnp.stack(out, axis=-1)), jnp.stack(applied)
-
-
 def split3(x: Array) -> Comps:
     """(…, 3) → three (…,) arrays."""
     return x[..., 0], x[..., 1], x[..., 2]

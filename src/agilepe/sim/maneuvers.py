@@ -12,6 +12,7 @@ import numpy as np
 from agilepe.sim import drone
 from agilepe.sim import quaternion as Q
 from agilepe.sim.config import SimConfig
+from agilepe.sim.randomization import describe
 
 MANEUVERS = ("hover", "thrust step", "roll flip", "yaw spin")
 """The scripted flights, one drone each."""
@@ -76,8 +77,6 @@ def fly(cfg: SimConfig, duration: float = 3.0, seed: int = 0, strength: float = 
         quat.append(np.asarray(state.quat))
         cmds.append(c)
         applied.append(np.asarray(u))
-    from agilepe.sim.randomization import describe
-
     return FlightLog(
         names=MANEUVERS,
         t=np.arange(steps + 1) * cfg.control_dt,
