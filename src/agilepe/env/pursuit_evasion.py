@@ -29,7 +29,7 @@ from agilepe.env.reward import RewardWeights
 from agilepe.env.visibility import cone_cosine, segment_blocked, within
 from agilepe.sim import quaternion as Q
 from agilepe.sim import randomization
-from agilepe.sim.commands import hover_action
+from agilepe.sim.commands import clip_action, hover_action
 
 
 @struct.dataclass
@@ -286,8 +286,7 @@ class PursuitEvasion:
     def step(self, key: Array, state: EnvState, actions: Array):
         """Advance one control step; auto-resets a finished arena with `key`."""
         stepped, total, done, info = self.advance(state, actions)
-        fresh = self._initial_state(key, state.params)
-        state = jax.tree.map(lambda r, x: jnp.where(done, r, x), fresh, stepped)
+        state = _select(done, self._initial_state(key, state.params), stepped)
         return self.observe(state), state, total, done, info
 
     def advance(self, state: EnvState, actions: Array):
@@ -299,7 +298,7 @@ class PursuitEvasion:
         cfg = self.cfg
         n = self.num_pursuers
         w = state.params.reward
-        actions = jnp.clip(jnp.nan_to_num(jnp.asarray(actions, jnp.float32)), -1.0, 1.0)
+        actions = clip_action(actions)
         drones = sim.step(state.drones, actions, cfg.sim)
         stepped = state.replace(drones=drones, t=state.t + 1)
         pos, vel = drones.pos, drones.vel
@@ -410,15 +409,15 @@ def batch_step(
 
     def every(stepped):
         fresh = jax.vmap(env._initial_state)(jax.random.split(key, b), stepped.params)
-        return jax.tree.map(lambda f, s: jnp.where(_expand(done, s), f, s), fresh, stepped)
+        return jax.vmap(_select)(done, fresh, stepped)
 
     state = jax.lax.cond(jnp.sum(done) <= r, some, every, stepped)
     return jax.vmap(env.observe)(state), state, reward, done, info
 
 
-def _expand(mask: Array, x: Array) -> Array:
-    """A (B,) mask shaped to broadcast against x (B, …)."""
-    return mask.reshape(mask.shape + (1,) * (x.ndim - 1))
+def _select(done: Array, fresh: EnvState, stepped: EnvState) -> EnvState:
+    """One arena's state after a step: the fresh episode if it finished, else the stepped one."""
+    return jax.tree.map(lambda f, s: jnp.where(done, f, s), fresh, stepped)
 
 
 __all__ = ["EnvParams", "EnvState", "EpisodeStats", "PursuitEvasion", "batch_reset", "batch_step"]

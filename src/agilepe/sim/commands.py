@@ -8,13 +8,18 @@ from jax import Array
 from agilepe.sim.config import SimConfig
 
 
+def clip_action(action: Array) -> Array:
+    """Any action → float32 in [−1, 1]: NaN becomes 0, ±inf and out-of-range values clip."""
+    return jnp.clip(jnp.nan_to_num(jnp.asarray(action, jnp.float32), nan=0.0), -1.0, 1.0)
+
+
 def action_to_ctbr(action: Array, cfg: SimConfig) -> tuple[Array, Array]:
     """Normalized action (…, 4) → thrust T (…,) in [T_min, T_max], rates ω (…, 3) in ±ω_max.
 
     Out-of-range actions are clipped and non-finite entries treated as 0, so any input gives
     a command inside the limits.
     """
-    a = jnp.clip(jnp.nan_to_num(jnp.asarray(action, jnp.float32), nan=0.0), -1.0, 1.0)
+    a = clip_action(action)
     thrust = cfg.thrust_min + 0.5 * (a[..., 0] + 1.0) * (cfg.thrust_max - cfg.thrust_min)
     rates = a[..., 1:] * jnp.asarray(cfg.rate_max, jnp.float32)
     return thrust, rates

@@ -89,28 +89,37 @@ def fly(cfg: SimConfig, duration: float = 3.0, seed: int = 0, strength: float = 
     )
 
 
+def _first_step(cmd: np.ndarray, substeps: int) -> tuple[int, float, float] | None:
+    """(sub-step index where the command first changes, value before, value after), or None."""
+    changed = np.nonzero(np.abs(np.diff(cmd)) > 1e-6)[0]
+    if len(changed) == 0:
+        return None
+    k = changed[0]
+    return (k + 1) * substeps, float(cmd[k]), float(cmd[k + 1])
+
+
 def response_delay(cmd: np.ndarray, applied: np.ndarray, substeps: int, sub_dt: float) -> float:
     """Seconds from the first change of a command (per control step) to the first applied change.
 
     `cmd` is (K,) commanded values, `applied` (K·n,) applied values; NaN if nothing changed.
     """
-    changed = np.nonzero(np.abs(np.diff(cmd)) > 1e-6)[0]
-    if len(changed) == 0:
+    step = _first_step(cmd, substeps)
+    if step is None:
         return float("nan")
-    onset = (changed[0] + 1) * substeps
+    onset, before, after = step
     base = applied[onset - 1]
-    scale = abs(cmd[changed[0] + 1] - cmd[changed[0]])
+    scale = abs(after - before)
     moved = np.nonzero(np.abs(applied[onset:] - base) > 1e-3 * scale)[0]
     return float("nan") if len(moved) == 0 else float(moved[0] * sub_dt)
 
 
 def time_constant(cmd: np.ndarray, applied: np.ndarray, substeps: int, sub_dt: float) -> float:
     """Seconds from the applied response's start to 63.2 % of a command step (the smoothing λ)."""
-    changed = np.nonzero(np.abs(np.diff(cmd)) > 1e-6)[0]
-    if len(changed) == 0:
+    step = _first_step(cmd, substeps)
+    if step is None:
         return float("nan")
-    onset = (changed[0] + 1) * substeps
-    a0, target = applied[onset - 1], applied[onset - 1] * cmd[changed[0] + 1] / cmd[changed[0]]
+    onset, before, after = step
+    a0, target = applied[onset - 1], applied[onset - 1] * after / before
     frac = (applied[onset:] - a0) / (target - a0)
     start = np.nonzero(frac > 1e-3)[0]
     reach = np.nonzero(frac >= 1 - math.exp(-1))[0]
