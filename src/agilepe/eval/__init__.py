@@ -1,0 +1,1 @@
+"""Evaluation: metrics with confidence intervals, matches between policies, league tables."""
