@@ -1,0 +1,1 @@
+"""Figures: episode replays and payoff heatmaps (matplotlib, headless)."""
