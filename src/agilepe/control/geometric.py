@@ -2,8 +2,8 @@
 
     z_des = (a_des + g e_z) / |a_des + g e_z|              desired thrust direction
     T     = (a_des + g e_z) · z_B                          collective thrust along the current body z
-    R_des = [x_des, y_des, z_des], x_des ⟂ z_des facing the heading ψ
-    ω     = −K_R · ½ vee(R_desᵀ R − Rᵀ R_des)              body rates from the SO(3) attitude error
+    ω_xy  = K_xy · (tilt error: z_B → z_des, in body axes)  reduced attitude, tilt first
+    ω_z   = K_z · wrap(ψ_des − ψ)                          then heading
 
 clipped to the command limits. A position / velocity tracking layer on top gives a_des from
 setpoints, for scripted behaviours. Pure JAX, shapes (…, 3) and (…, 4), vmap-able.
@@ -36,11 +36,6 @@ class ControllerConfig(Validated):
     """Largest horizontal-plus-vertical desired acceleration (m/s²) the tracking layer asks for."""
 
 
-def _vee(m: Array) -> Array:
-    """vee map of a skew-symmetric matrix (…, 3, 3) → (…, 3)."""
-    return jnp.stack([m[..., 2, 1], m[..., 0, 2], m[..., 1, 0]], axis=-1)
-
-
 def acceleration_to_ctbr(
     quat: Array, accel: Array, yaw: Array, sim_cfg: SimConfig, ctrl: ControllerConfig
 ) -> tuple[Array, Array]:
@@ -53,15 +48,19 @@ def acceleration_to_ctbr(
     z_body = rot[..., :, 2]
     z_des = jnp.where(norm > 1e-6, f / jnp.maximum(norm, 1e-6), z_body)
     thrust = jnp.clip(jnp.sum(f * z_body, axis=-1), sim_cfg.thrust_min, sim_cfg.thrust_max)
-    heading = jnp.stack([jnp.cos(yaw), jnp.sin(yaw), jnp.zeros_like(yaw)], axis=-1)
-    y_des = jnp.cross(z_des, heading)
-    y_norm = jnp.linalg.norm(y_des, axis=-1, keepdims=True)
-    # Heading parallel to the thrust direction (a 90° tilt): fall back to the body y axis.
-    y_des = jnp.where(y_norm > 1e-6, y_des / jnp.maximum(y_norm, 1e-6), rot[..., :, 1])
-    x_des = jnp.cross(y_des, z_des)
-    r_des = jnp.stack([x_des, y_des, z_des], axis=-1)
-    err = 0.5 * _vee(jnp.swapaxes(r_des, -1, -2) @ rot - jnp.swapaxes(rot, -1, -2) @ r_des)
-    rates = -jnp.asarray(ctrl.attitude_gain, jnp.float32) * err
+    # Tilt first, yaw second (reduced-attitude control): the full SO(3) error mixes a large
+    # heading error into the roll and pitch commands, and a drone turning to face its target
+    # then tilts the wrong way for a moment, which near a wall is a crash.
+    axis = jnp.cross(z_body, z_des)
+    s = jnp.linalg.norm(axis, axis=-1, keepdims=True)
+    c = jnp.sum(z_body * z_des, axis=-1, keepdims=True)
+    angle = jnp.arctan2(s, c)
+    tilt_world = jnp.where(s > 1e-9, axis / jnp.maximum(s, 1e-9), 0.0) * angle
+    tilt_body = jnp.einsum("...ji,...j->...i", rot, tilt_world)
+    heading = jnp.arctan2(rot[..., 1, 0], rot[..., 0, 0])
+    yaw_err = jnp.arctan2(jnp.sin(yaw - heading), jnp.cos(yaw - heading))
+    err = jnp.concatenate([tilt_body[..., :2], yaw_err[..., None]], axis=-1)
+    rates = jnp.asarray(ctrl.attitude_gain, jnp.float32) * err
     limit = jnp.asarray(sim_cfg.rate_max, jnp.float32)
     return thrust, jnp.clip(rates, -limit, limit)
 
@@ -76,12 +75,32 @@ def track(
     sim_cfg: SimConfig,
     ctrl: ControllerConfig,
     accel_ff: Array | None = None,
+    yaw_rate: Array | None = None,
 ) -> Array:
-    """Normalized action (…, 4) that tracks a position / velocity setpoint at heading `yaw`."""
+    """Normalized action (…, 4) that tracks a position / velocity setpoint at heading `yaw`.
+
+    With `yaw_rate` (rad/s) the heading is not held: the body z rate is commanded directly
+    (and `yaw` should be the current heading, so the attitude error has no yaw part).
+    """
     a = ctrl.position_gain * (pos_ref - pos) + ctrl.velocity_gain * (vel_ref - vel)
     if accel_ff is not None:
         a = a + accel_ff
-    n = jnp.linalg.norm(a, axis=-1, keepdims=True)
-    a = a * jnp.minimum(1.0, ctrl.max_acceleration / jnp.maximum(n, 1e-9))
-    thrust, rates = acceleration_to_ctbr(quat, a, yaw, sim_cfg, ctrl)
+    return accelerate(quat, a, yaw, sim_cfg, ctrl, yaw_rate)
+
+
+def accelerate(
+    quat: Array,
+    accel: Array,
+    yaw: Array,
+    sim_cfg: SimConfig,
+    ctrl: ControllerConfig,
+    yaw_rate: Array | None = None,
+) -> Array:
+    """Normalized action (…, 4) for a desired acceleration, limited to `max_acceleration`."""
+    n = jnp.linalg.norm(accel, axis=-1, keepdims=True)
+    accel = accel * jnp.minimum(1.0, ctrl.max_acceleration / jnp.maximum(n, 1e-9))
+    thrust, rates = acceleration_to_ctbr(quat, accel, yaw, sim_cfg, ctrl)
+    if yaw_rate is not None:
+        limit = sim_cfg.rate_max[2]
+        rates = rates.at[..., 2].set(jnp.clip(yaw_rate, -limit, limit))
     return ctbr_to_action(thrust, rates, sim_cfg)

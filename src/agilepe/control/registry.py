@@ -1,0 +1,150 @@
+"""Named scripted policies: ``scripted:<name>[:omniscient]`` in configs and on the command line.
+
+    policy = resolve("scripted:pn")                 # cone-limited perception (the default)
+    policy = resolve("scripted:flee:omniscient")    # reads the true opponent state
+    memory = policy.init(key, env, num_envs)
+    actions, memory = policy.act(None, env, key, obs, state, memory)   # (B, team, 4)
+
+A policy drives every agent of its role in a batch of arenas; `params` is unused here and is
+the slot where learned policies pass their weights, so both kinds share one interface.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from agilepe.config import ConfigError
+from agilepe.control import scripted as S
+from agilepe.control.perception import (
+    Memory,
+    init_memory,
+    remember,
+    view_from_observation,
+    view_from_state,
+)
+from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion
+
+PERCEPTIONS = ("limited", "omniscient")
+
+
+@dataclass(frozen=True)
+class Spec:
+    """A behaviour and what it is."""
+
+    role: str
+    fn: Callable
+    description: str
+
+
+REGISTRY: dict[str, Spec] = {
+    "pursuit": Spec("pursuer", S.pure_pursuit, "pure pursuit: fly at the target, camera on it"),
+    "pn": Spec("pursuer", S.proportional_navigation, "true proportional navigation with closing-speed term"),
+    "tracker": Spec("pursuer", S.direct_tracker, "rigid direct tracker: fixed offset, target on boresight"),
+    "flee": Spec("evader", S.flee, "flee along the line of sight, wall and obstacle repulsion"),
+    "break": Spec("evader", S.break_turn, "break-turn: dodge sideways out of a close pursuer's cone"),
+    "weave": Spec("evader", S.weave, "move away while weaving across the line of sight"),
+    "waypoints": Spec("evader", S.waypoints, "random waypoints in the arena"),
+    "spin": Spec("evader", S.fast_spin, "fast yaw spin while orbiting the arena centre"),
+    "hover": Spec("evader", S.hover, "hover at the spawn point: a static target"),
+}
+
+
+@dataclass(frozen=True)
+class ScriptedPolicy:
+    """One scripted behaviour driving all agents of its role (hashable: a static jit argument)."""
+
+    name: str
+    role: str
+    perception: str = "limited"
+    cfg: S.ScriptConfig = field(default_factory=S.ScriptConfig)
+
+    @property
+    def label(self) -> str:
+        """The name it is resolved from."""
+        suffix = ":omniscient" if self.perception == "omniscient" else ""
+        return f"scripted:{self.name}{suffix}"
+
+    def agents(self, env: PursuitEvasion) -> range:
+        """Indices of the agents this policy drives."""
+        n = env.num_pursuers
+        return range(n) if self.role == "pursuer" else range(n, env.num_agents)
+
+    def init(self, key: Array, env: PursuitEvasion, num_envs: int) -> Memory:
+        """Fresh memories (num_envs, team, …)."""
+        k = len(self.agents(env))
+        keys = jax.random.split(key, num_envs * k).reshape(num_envs, k, -1)
+        return jax.vmap(jax.vmap(lambda kk: init_memory(kk, env)))(keys)
+
+    def reset_done(self, key: Array, env: PursuitEvasion, done: Array, memory: Memory) -> Memory:
+        """Fresh memories for the arenas whose episode just ended."""
+        fresh = self.init(key, env, done.shape[0])
+        return jax.tree.map(
+            lambda f, m: jnp.where(done.reshape(-1, *([1] * (m.ndim - 1))), f, m), fresh, memory
+        )
+
+    def act(
+        self,
+        params,
+        env: PursuitEvasion,
+        key: Array,
+        obs: Array,
+        state: EnvState,
+        memory: Memory,
+        speed_scale: Array | float = 1.0,
+    ) -> tuple[Array, Memory]:
+        """Actions (B, team, 4) for observations (B, A, D) of a batch of arenas."""
+        spec = REGISTRY[self.name]
+        ctx = S.Ctx(env, self.cfg)
+        base = self.cfg.pursuer_speed if self.role == "pursuer" else self.cfg.evader_speed
+        speed = jnp.asarray(base * speed_scale, jnp.float32)
+        dt = env.cfg.sim.control_dt
+        team = list(self.agents(env))
+        b = obs.shape[0]
+        keys = jax.random.split(key, b * len(team)).reshape(b, len(team), -1)
+        actions, mems = [], []
+        for j, i in enumerate(team):
+
+            def one(o, s, m, k, i=i):
+                if self.perception == "omniscient":
+                    view = view_from_state(env, o, s, i)
+                else:
+                    view = view_from_observation(env, o[i])
+                view, m = remember(view, m, dt)
+                a, m = spec.fn(ctx, view, m, k, speed)
+                return a, m.replace(timer=m.timer + dt)
+
+            mem_j = jax.tree.map(lambda x, j=j: x[:, j], memory)
+            a, m = jax.vmap(one)(obs, state, mem_j, keys[:, j])
+            actions.append(a)
+            mems.append(m)
+        stack = lambda *xs: jnp.stack(xs, axis=1)
+        return jnp.stack(actions, axis=1), jax.tree.map(stack, *mems)
+
+
+def resolve(name: str, cfg: S.ScriptConfig | None = None) -> ScriptedPolicy:
+    """`scripted:<name>[:limited|:omniscient]` → the policy; a clear error for anything else."""
+    parts = name.split(":")
+    if parts[0] != "scripted" or len(parts) not in (2, 3):
+        raise ConfigError(
+            f"opponent {name!r} is not a scripted policy name: use scripted:<name>[:omniscient], "
+            f"<name> one of {', '.join(REGISTRY)}"
+        )
+    key = parts[1]
+    if key not in REGISTRY:
+        raise ConfigError(f"unknown scripted policy {key!r}: choose one of {', '.join(REGISTRY)}")
+    perception = parts[2] if len(parts) == 3 else "limited"
+    if perception not in PERCEPTIONS:
+        raise ConfigError(
+            f"perception {perception!r} of {name!r} is not one of {', '.join(PERCEPTIONS)}"
+        )
+    return ScriptedPolicy(key, REGISTRY[key].role, perception, cfg or S.ScriptConfig())
+
+
+def names(role: str | None = None) -> list[str]:
+    """Registered `scripted:<name>` labels, optionally of one role."""
+    return [f"scripted:{k}" for k, s in REGISTRY.items() if role in (None, s.role)]

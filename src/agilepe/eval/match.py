@@ -1,0 +1,117 @@
+"""Matches: a pursuer policy against an evader policy, one full episode per arena, batched.
+
+A policy is anything with the scripted-policy interface (`agents`, `init`, `act`; see
+:mod:`agilepe.control.registry`); learned policies implement the same one. Every arena plays
+exactly one episode from its own reset: no auto-reset, so no episode is cut short or counted
+twice, and the per-episode numbers are independent samples for confidence intervals.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from agilepe.env import arena
+from agilepe.env.pursuit_evasion import EnvParams, PursuitEvasion
+
+METRICS = ("in_fov_rate", "capture", "out_of_bounds", "mean_distance", "smoothness", "length")
+"""Per-episode results `play` returns (plus pursuer_oob, evader_oob, collision)."""
+
+
+def play(
+    env: PursuitEvasion,
+    pursuer,
+    evader,
+    key: Array,
+    episodes: int,
+    *,
+    pursuer_params=None,
+    evader_params=None,
+    env_params: EnvParams | None = None,
+    record: int = 0,
+) -> dict[str, np.ndarray]:
+    """Per-episode results (episodes,) of `episodes` arenas, each playing one episode.
+
+    `record` > 0 also returns the trajectories of the first `record` arenas under "trajectory"
+    (pos, vel, quat (record, T, A, ·), obstacles (record, K, 4), lengths (record,)).
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes = {episodes} must be ≥ 1")
+    params = env.default_params() if env_params is None else env_params
+    out = _play(env, pursuer, evader, key, episodes, pursuer_params, evader_params, params, record)
+    out = jax.device_get(out)
+    result = {k: np.asarray(v) for k, v in out.items() if k != "trajectory"}
+    if record:
+        result["trajectory"] = {k: np.asarray(v) for k, v in out["trajectory"].items()}
+    return result
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 4, 8))
+def _play(env, pursuer, evader, key, episodes, p_params, e_params, params, record):
+    k_reset, k_p, k_e, k_run = jax.random.split(key, 4)
+    obs, state = jax.vmap(lambda k: env.reset(k, params))(jax.random.split(k_reset, episodes))
+    mem_p = pursuer.init(k_p, env, episodes)
+    mem_e = evader.init(k_e, env, episodes)
+    n = env.num_pursuers
+    zeros_b = jnp.zeros(episodes, bool)
+    result0 = {
+        "in_fov_rate": jnp.zeros(episodes),
+        "capture": zeros_b,
+        "out_of_bounds": zeros_b,
+        "mean_distance": jnp.zeros(episodes),
+        "smoothness": jnp.zeros(episodes),
+        "length": jnp.zeros(episodes, jnp.int32),
+        "pursuer_oob": zeros_b,
+        "evader_oob": zeros_b,
+        "collision": zeros_b,
+    }
+
+    def step(carry, key):
+        obs, state, mem_p, mem_e, finished, result = carry
+        kp, ke = jax.random.split(key)
+        a_p, mem_p = pursuer.act(p_params, env, kp, obs, state, mem_p)
+        a_e, mem_e = evader.act(e_params, env, ke, obs, state, mem_e)
+        actions = jnp.concatenate([a_p, a_e], axis=1)
+        stepped, _, done, info = jax.vmap(env.advance)(state, actions)
+        ends = done & ~finished
+        pos = stepped.drones.pos
+        left = arena.out_of_bounds(pos, env.cfg) | jax.vmap(
+            lambda p, c: arena.inside_obstacle(p, c, env.cfg.drone_radius)
+        )(pos, stepped.obstacles)
+        ep = info["episode"]
+        now = {
+            **{k: ep[k] for k in ("in_fov_rate", "capture", "out_of_bounds", "mean_distance")},
+            "smoothness": ep["smoothness"],
+            "length": ep["length"],
+            "pursuer_oob": jnp.any(left[:, :n], axis=1),
+            "evader_oob": jnp.any(left[:, n:], axis=1),
+            "collision": info["terminated"] & ~jnp.any(left, axis=1),
+        }
+        result = jax.tree.map(lambda r, x: jnp.where(ends, x, r), result, now)
+        # Finished arenas stay frozen at their last state (their later steps are discarded).
+        keep = lambda old, new: jnp.where(
+            finished.reshape(-1, *([1] * (new.ndim - 1))), old, new
+        )
+        state = jax.tree.map(keep, state, stepped)
+        obs = jax.vmap(env.observe)(state)
+        finished = finished | done
+        rec = {}
+        if record:
+            d = state.drones
+            rec = {"pos": d.pos[:record], "vel": d.vel[:record], "quat": d.quat[:record]}
+        return (obs, state, mem_p, mem_e, finished, result), rec
+
+    keys = jax.random.split(k_run, env.cfg.episode_steps)
+    carry = (obs, state, mem_p, mem_e, zeros_b, result0)
+    (_, state, _, _, _, result), rec = jax.lax.scan(step, carry, keys)
+    if record:
+        result["trajectory"] = {
+            **{k: jnp.swapaxes(v, 0, 1) for k, v in rec.items()},
+            "obstacles": state.obstacles[:record],
+            "lengths": result["length"][:record],
+        }
+    return result
