@@ -128,6 +128,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("config", help="show the documented defaults, or validate a YAML file")
     p.add_argument("file", nargs="?", help="YAML file to validate")
     p.set_defaults(func=cmd_config)
+
+    from agilepe.eval.commands import add_commands
+
+    add_commands(sub)
     return parser
 
 

@@ -43,10 +43,16 @@ class Spec:
 
 REGISTRY: dict[str, Spec] = {
     "pursuit": Spec("pursuer", S.pure_pursuit, "pure pursuit: fly at the target, camera on it"),
-    "pn": Spec("pursuer", S.proportional_navigation, "true proportional navigation with closing-speed term"),
-    "tracker": Spec("pursuer", S.direct_tracker, "rigid direct tracker: fixed offset, target on boresight"),
+    "pn": Spec(
+        "pursuer", S.proportional_navigation, "true proportional navigation with closing-speed term"
+    ),
+    "tracker": Spec(
+        "pursuer", S.direct_tracker, "rigid direct tracker: fixed offset, target on boresight"
+    ),
     "flee": Spec("evader", S.flee, "flee along the line of sight, wall and obstacle repulsion"),
-    "break": Spec("evader", S.break_turn, "break-turn: dodge sideways out of a close pursuer's cone"),
+    "break": Spec(
+        "evader", S.break_turn, "break-turn: dodge sideways out of a close pursuer's cone"
+    ),
     "weave": Spec("evader", S.weave, "move away while weaving across the line of sight"),
     "waypoints": Spec("evader", S.waypoints, "random waypoints in the arena"),
     "spin": Spec("evader", S.fast_spin, "fast yaw spin while orbiting the arena centre"),
@@ -111,7 +117,7 @@ class ScriptedPolicy:
 
             def one(o, s, m, k, i=i):
                 if self.perception == "omniscient":
-                    view = view_from_state(env, o, s, i)
+                    view = view_from_state(env, o[i], s, i)
                 else:
                     view = view_from_observation(env, o[i])
                 view, m = remember(view, m, dt)

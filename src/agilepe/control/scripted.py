@@ -265,8 +265,9 @@ def _cruise(ctx: Ctx, view: View) -> Array:
 
 
 def _watch(view: View, mem: Memory, threat: Array, known: Array) -> Array:
-    """Heading toward the pursuer when known (to keep it in view), else the initial heading."""
-    return jnp.where(known, heading_to(view.pos, threat), mem.home_yaw)
+    """Heading toward the pursuer when known (to keep it in view); else a yaw setpoint half a
+    radian ahead of the current heading, so the evader turns to look for it."""
+    return jnp.where(known, heading_to(view.pos, threat), Q.yaw(view.quat) + 0.5 * mem.side)
 
 
 def flee(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
@@ -281,12 +282,16 @@ def flee(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
     p = view.pos
     d_lo = jnp.maximum(p[:2] - jnp.array([-sx / 2, -sy / 2]), 0.05)
     d_hi = jnp.maximum(jnp.array([sx / 2, sy / 2]) - p[:2], 0.05)
-    field = jnp.where(d_lo < d0, 1 / d_lo - 1 / d0, 0.0) - jnp.where(d_hi < d0, 1 / d_hi - 1 / d0, 0.0)
+    field = jnp.where(d_lo < d0, 1 / d_lo - 1 / d0, 0.0) - jnp.where(
+        d_hi < d0, 1 / d_hi - 1 / d0, 0.0
+    )
     push = jnp.concatenate([0.6 * field, jnp.zeros(1)])
     centre_pull = -0.15 * _horizontal(p)
     v = speed * _unit(away + push + centre_pull) + _cruise(ctx, view)
     v = jnp.where(known, v, goto_velocity(ctx, view, mem.home, jnp.zeros(3), speed))
-    return fly(ctx, view, mem, velocity_accel(ctx, view, v, speed), _watch(view, mem, threat, known))
+    return fly(
+        ctx, view, mem, velocity_accel(ctx, view, v, speed), _watch(view, mem, threat, known)
+    )
 
 
 def break_turn(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
@@ -304,7 +309,9 @@ def break_turn(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
     hold = goto_velocity(ctx, view, mem.home, jnp.zeros(3), speed)
     trigger = known & (dist < ctx.cfg.break_distance) & in_cone
     v = jnp.where(trigger, dodge, hold)
-    return fly(ctx, view, mem, velocity_accel(ctx, view, v, speed), _watch(view, mem, threat, known))
+    return fly(
+        ctx, view, mem, velocity_accel(ctx, view, v, speed), _watch(view, mem, threat, known)
+    )
 
 
 def weave(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
@@ -314,8 +321,14 @@ def weave(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
     perp = _unit(jnp.array([-los[1], los[0], 0.0]))
     phase = 2 * jnp.pi * mem.timer / ctx.cfg.weave_period
     lateral = mem.side * jnp.sin(phase) * perp
-    v = speed * (0.9 * lateral + 0.4 * _unit(los)) - 0.3 * _horizontal(view.pos) + _cruise(ctx, view)
-    return fly(ctx, view, mem, velocity_accel(ctx, view, v, speed), _watch(view, mem, threat, known))
+    v = (
+        speed * (0.9 * lateral + 0.4 * _unit(los))
+        - 0.3 * _horizontal(view.pos)
+        + _cruise(ctx, view)
+    )
+    return fly(
+        ctx, view, mem, velocity_accel(ctx, view, v, speed), _watch(view, mem, threat, known)
+    )
 
 
 def waypoints(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
@@ -328,7 +341,9 @@ def waypoints(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
     wp = jnp.where(arrived | timeout, fresh, mem.waypoint)
     mem = mem.replace(waypoint=wp)
     v = goto_velocity(ctx, view, wp, jnp.zeros(3), speed)
-    return fly(ctx, view, mem, velocity_accel(ctx, view, v, speed), _watch(view, mem, threat, known))
+    return fly(
+        ctx, view, mem, velocity_accel(ctx, view, v, speed), _watch(view, mem, threat, known)
+    )
 
 
 def fast_spin(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):

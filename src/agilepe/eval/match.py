@@ -93,9 +93,7 @@ def _play(env, pursuer, evader, key, episodes, p_params, e_params, params, recor
         }
         result = jax.tree.map(lambda r, x: jnp.where(ends, x, r), result, now)
         # Finished arenas stay frozen at their last state (their later steps are discarded).
-        keep = lambda old, new: jnp.where(
-            finished.reshape(-1, *([1] * (new.ndim - 1))), old, new
-        )
+        keep = lambda old, new: jnp.where(finished.reshape(-1, *([1] * (new.ndim - 1))), old, new)
         state = jax.tree.map(keep, state, stepped)
         obs = jax.vmap(env.observe)(state)
         finished = finished | done

@@ -1,0 +1,138 @@
+"""`agilepe list-opponents` and `agilepe eval`: the command-line side of evaluation."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import jax
+import numpy as np
+
+from agilepe.config import ConfigError, load_yaml, override
+from agilepe.control.registry import REGISTRY, resolve
+from agilepe.env import EnvConfig, PursuitEvasion
+
+
+def env_from_args(args: argparse.Namespace) -> PursuitEvasion:
+    """The environment of `--env-config` and `--set` overrides (defaults otherwise)."""
+    cfg = (
+        load_yaml(EnvConfig, args.env_config) if getattr(args, "env_config", None) else EnvConfig()
+    )
+    return PursuitEvasion(override(cfg, getattr(args, "set", None) or []))
+
+
+def load_policy(spec: str, role: str):
+    """A policy from its command-line name: `scripted:<name>[:omniscient]`."""
+    if spec.startswith("scripted:"):
+        policy = resolve(spec)
+        if policy.role != role:
+            raise ConfigError(f"{spec} is a scripted {policy.role}, but --{role} needs a {role}")
+        return policy, None
+    raise ConfigError(f"--{role} {spec!r}: expected scripted:<name> (see `agilepe list-opponents`)")
+
+
+def cmd_list_opponents(args: argparse.Namespace) -> int:
+    """Print every scripted policy with its role and a one-line description."""
+    rows = [(f"scripted:{k}", s.role, s.description) for k, s in REGISTRY.items()]
+    if args.json:
+        print(json.dumps([dict(zip(("name", "role", "description"), r)) for r in rows]))
+        return 0
+    width = max(len(r[0]) for r in rows)
+    for name, role, desc in rows:
+        print(f"{name:<{width}}  {role:<7}  {desc}")
+    print("\nappend :omniscient to read the true opponent state instead of the own cone's view")
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    """Play one pursuer against one evader, or (--table) every scripted pair."""
+    from rich.console import Console
+    from rich.progress import Progress
+
+    from agilepe.eval.match import play
+    from agilepe.eval.table import markdown, scripted_table, summarize
+
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes = {args.episodes} must be ≥ 1")
+    env = env_from_args(args)
+    strength = np.float32(1.0 if args.randomize else 0.0)
+    console = Console(stderr=True)
+    if args.table:
+        pairs = len([k for k, s in REGISTRY.items() if s.role == "pursuer"]) * len(
+            [k for k, s in REGISTRY.items() if s.role == "evader"]
+        )
+        with Progress(console=console, transient=True) as bar:
+            task = bar.add_task("scripted league", total=pairs)
+
+            def tick(label: str) -> None:
+                bar.update(task, advance=1, description=label)
+
+            rows = scripted_table(
+                env, args.episodes, args.seed, progress=tick, randomization=strength
+            )
+        if args.json:
+            print(json.dumps(rows))
+        else:
+            print(markdown(rows))
+        return 0
+    pursuer, p_params = load_policy(args.pursuer, "pursuer")
+    evader, e_params = load_policy(args.evader, "evader")
+    params = env.default_params().replace(randomization=strength)
+    with console.status(f"{args.episodes} episodes: {args.pursuer} vs {args.evader}…"):
+        r = play(
+            env,
+            pursuer,
+            evader,
+            jax.random.PRNGKey(args.seed),
+            args.episodes,
+            pursuer_params=p_params,
+            evader_params=e_params,
+            env_params=params,
+        )
+    r["length"] = r["length"] * env.cfg.sim.control_dt
+    row = {"pursuer": args.pursuer, "evader": args.evader, **summarize(r)}
+    if args.json:
+        print(json.dumps(row))
+        return 0
+    print(
+        f"{args.pursuer} vs {args.evader}, {row['episodes']} episodes "
+        f"({'randomized' if args.randomize else 'nominal'} dynamics):"
+    )
+    print(f"  in-FOV rate   {row['in_fov_rate']:.3f} ± {row['in_fov_ci95']:.3f} (95 % CI)")
+    print(f"  capture       {100 * row['capture']:.1f} %")
+    print(
+        f"  out of bounds {100 * row['out_of_bounds']:.1f} % "
+        f"(pursuer {100 * row['pursuer_oob']:.1f} %, evader {100 * row['evader_oob']:.1f} %)"
+    )
+    print(
+        f"  mean distance {row['mean_distance']:.2f} m, smoothness {row['smoothness']:.4f}, "
+        f"episode {row['mean_length_s']:.1f} s"
+    )
+    return 0
+
+
+def add_commands(sub) -> None:
+    """Register `list-opponents` and `eval` on the `agilepe` sub-parser."""
+    p = sub.add_parser("list-opponents", help="list the scripted pursuers and evaders")
+    p.add_argument("--json", action="store_true", help="print as JSON")
+    p.set_defaults(func=cmd_list_opponents)
+
+    p = sub.add_parser("eval", help="evaluate a pursuer against an evader (or the scripted table)")
+    p.add_argument("--pursuer", default="scripted:pn", help="scripted:<name> (default scripted:pn)")
+    p.add_argument(
+        "--evader", default="scripted:flee", help="scripted:<name> (default scripted:flee)"
+    )
+    p.add_argument("--episodes", type=int, default=512, help="episodes (one per arena)")
+    p.add_argument("--seed", type=int, default=0, help="PRNG seed of the initial conditions")
+    p.add_argument(
+        "--randomize", action="store_true", help="domain randomization on (default nominal)"
+    )
+    p.add_argument(
+        "--table", action="store_true", help="every scripted pursuer vs every scripted evader"
+    )
+    p.add_argument("--env-config", help="environment config YAML")
+    p.add_argument(
+        "--set", action="append", metavar="FIELD=VALUE", help="override an env config field"
+    )
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_eval)
