@@ -397,9 +397,21 @@ def batch_step(
     Fresh episodes are drawn from `key` per reset slot, so the run is deterministic but its
     episodes differ from those of `jax.vmap(env.step)`.
     """
-    b = actions.shape[0]
-    r = max(1, b // 32) if max_resets is None else max(1, min(max_resets, b))
     stepped, reward, done, info = jax.vmap(env.advance)(state, actions)
+    state = reset_finished(env, key, stepped, done, max_resets)
+    return jax.vmap(env.observe)(state), state, reward, done, info
+
+
+def reset_finished(
+    env: PursuitEvasion, key: Array, stepped: EnvState, done: Array, max_resets: int | None = None
+) -> EnvState:
+    """Replace the finished arenas of a stepped batch by fresh episodes (see :func:`batch_step`).
+
+    Training calls it between `advance` and `observe` to read the final state of an episode
+    (for bootstrapping a time-out) before it is replaced.
+    """
+    b = done.shape[0]
+    r = max(1, b // 32) if max_resets is None else max(1, min(max_resets, b))
 
     def some(stepped):
         idx = jnp.nonzero(done, size=r, fill_value=b)[0]
@@ -411,8 +423,7 @@ def batch_step(
         fresh = jax.vmap(env._initial_state)(jax.random.split(key, b), stepped.params)
         return jax.vmap(_select)(done, fresh, stepped)
 
-    state = jax.lax.cond(jnp.sum(done) <= r, some, every, stepped)
-    return jax.vmap(env.observe)(state), state, reward, done, info
+    return jax.lax.cond(jnp.sum(done) <= r, some, every, stepped)
 
 
 def _select(done: Array, fresh: EnvState, stepped: EnvState) -> EnvState:
@@ -420,4 +431,12 @@ def _select(done: Array, fresh: EnvState, stepped: EnvState) -> EnvState:
     return jax.tree.map(lambda f, s: jnp.where(done, f, s), fresh, stepped)
 
 
-__all__ = ["EnvParams", "EnvState", "EpisodeStats", "PursuitEvasion", "batch_reset", "batch_step"]
+__all__ = [
+    "EnvParams",
+    "EnvState",
+    "EpisodeStats",
+    "PursuitEvasion",
+    "batch_reset",
+    "batch_step",
+    "reset_finished",
+]

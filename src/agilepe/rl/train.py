@@ -1,0 +1,186 @@
+"""MAPPO against a fixed opponent: the jitted iteration (rollout scan + GAE + update).
+
+    it = Trainer(cfg)                     # compiles once
+    carry = it.init(key)
+    carry, metrics = it.iteration(carry, curriculum_values)
+
+The learner drives every agent of its role with one shared policy; the opponent (scripted,
+or a frozen learned policy passed as data) drives the others. Only the learner's agents
+enter the batch: the opponent's actions reach the learner through the environment alone.
+Curriculum values (observation FOV, randomization strength, opponent speed) are array
+arguments, so changing them never recompiles.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+from jax import Array
+
+from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion, reset_finished
+from agilepe.rl import ppo
+from agilepe.rl.config import NetworkConfig, PPOConfig
+from agilepe.rl.gae import gae
+from agilepe.rl.policy import action_offset
+
+
+@struct.dataclass
+class Curriculum:
+    """Runtime curriculum values for one iteration (scalars)."""
+
+    obs_half_angle: Array
+    """Observation cone half-angle (rad)."""
+    randomization: Array
+    """Domain-randomization (and actuator-noise) strength ∈ [0, 1] for new episodes."""
+    opponent_speed: Array
+    """Scale of a scripted opponent's top speed."""
+    smooth_weight: Array
+    """Weight of the smoothness penalty (the second reward stage raises it)."""
+
+
+@struct.dataclass
+class Carry:
+    """Everything that continues from one iteration to the next."""
+
+    train: ppo.TrainState
+    env_state: EnvState
+    obs: Array
+    opp_memory: object
+    key: Array
+
+
+@dataclass(frozen=True)
+class Trainer:
+    """One learner role against one opponent policy, with static shapes and configs."""
+
+    env: PursuitEvasion
+    role: str
+    opponent: object
+    net: NetworkConfig
+    ppo: PPOConfig
+    total_iterations: int
+
+    @property
+    def team(self) -> list[int]:
+        """Agent indices of the learner."""
+        n = self.env.num_pursuers
+        return list(range(n)) if self.role == "pursuer" else list(range(n, self.env.num_agents))
+
+    def init(self, key: Array) -> Carry:
+        """Fresh networks, optimizer, arenas and opponent memory."""
+        k_net, k_env, k_opp, key = jax.random.split(key, 4)
+        total = self.total_iterations * self.ppo.epochs * self.ppo.minibatches
+        ts = ppo.init_train_state(
+            k_net, self.env.obs_dim, self.env.global_state_dim, 4, self.net, self.ppo, total
+        )
+        obs, state = jax.vmap(self.env.reset)(jax.random.split(k_env, self.ppo.num_envs))
+        memory = self.opponent.init(k_opp, self.env, self.ppo.num_envs)
+        return Carry(ts, state, obs, memory, key)
+
+    @functools.partial(jax.jit, static_argnums=0)
+    def iteration(self, carry: Carry, cur: Curriculum, opp_params=None) -> tuple[Carry, dict]:
+        """Collect num_steps × num_envs steps, then one PPO update."""
+        env, team = self.env, self.team
+        lo, hi = team[0], team[-1] + 1
+        ts = carry.train
+        w = carry.env_state.params.reward.replace(smooth=cur.smooth_weight)
+        params = carry.env_state.params.replace(
+            obs_half_angle=jnp.broadcast_to(cur.obs_half_angle, (self.ppo.num_envs,)),
+            randomization=jnp.broadcast_to(cur.randomization, (self.ppo.num_envs,)),
+            reward=jax.tree.map(lambda x: jnp.broadcast_to(x, (self.ppo.num_envs,)), w),
+        )
+        state = carry.env_state.replace(params=params)
+
+        def step(c, key):
+            obs, state, memory = c
+            k_a, k_o, k_r, k_m = jax.random.split(key, 4)
+            critic_in = jax.vmap(env.global_state)(state)[:, lo:hi]
+            action, logp = ppo.act(ts, k_a, obs[:, lo:hi], self.net, self.ppo)
+            v_batch, v_raw = ppo.predict_values(ts, critic_in, self.net, self.ppo)
+            a_opp, memory = self.opponent.act(
+                opp_params, env, k_o, obs, state, memory, cur.opponent_speed
+            )
+            mine = action + action_offset(env)
+            if self.role == "pursuer":
+                actions = jnp.concatenate([mine, a_opp], axis=1)
+            else:
+                actions = jnp.concatenate([a_opp, mine], axis=1)
+            stepped, reward, done, info = jax.vmap(env.advance)(state, actions)
+            # The value of the true next state, before a finished arena is reset: the bootstrap
+            # of a time-out (a termination is not bootstrapped; GAE masks it).
+            final_in = jax.vmap(env.global_state)(stepped)[:, lo:hi]
+            _, v_next = ppo.predict_values(ts, final_in, self.net, self.ppo)
+            state = reset_finished(env, k_r, stepped, done)
+            memory = self.opponent.reset_done(k_m, env, done, memory)
+            obs = jax.vmap(env.observe)(state)
+            k = hi - lo
+            sample = {
+                "obs": c[0][:, lo:hi],
+                "critic_in": critic_in,
+                "actions": action,
+                "logp": logp,
+                "values": v_batch,
+                "values_raw": v_raw,
+                "bootstrap": v_next,
+                "reward": reward[:, lo:hi],
+                "terminated": jnp.repeat(info["terminated"][:, None], k, 1),
+                "done": jnp.repeat(done[:, None], k, 1),
+            }
+            ep = info["episode"]
+            stats = {
+                "done": done,
+                "in_fov_rate": ep["in_fov_rate"],
+                "capture": ep["capture"],
+                "out_of_bounds": ep["out_of_bounds"],
+                "mean_distance": ep["mean_distance"],
+                "smoothness": ep["smoothness"],
+                "length": ep["length"],
+                **{f"reward/{n}": v[:, lo:hi].mean(-1) for n, v in info["reward_terms"].items()},
+                "step_in_fov": info["in_fov"].any(-1),
+            }
+            return (obs, state, memory), (sample, stats)
+
+        key, k_roll, k_upd = jax.random.split(carry.key, 3)
+        keys = jax.random.split(k_roll, self.ppo.num_steps)
+        (obs, state, memory), (traj, stats) = jax.lax.scan(
+            step, (carry.obs, state, carry.opp_memory), keys
+        )
+        adv, ret = gae(
+            traj["reward"],
+            traj["values_raw"],
+            traj["bootstrap"],
+            traj["terminated"],
+            traj["done"],
+            self.ppo.gamma,
+            self.ppo.gae_lambda,
+        )
+        flat = lambda x: x.reshape(-1, *x.shape[3:])
+        batch = ppo.Batch(
+            obs=flat(traj["obs"]),
+            critic_in=flat(traj["critic_in"]),
+            actions=flat(traj["actions"]),
+            logp=flat(traj["logp"]),
+            values=flat(traj["values"]),
+            advantages=flat(adv),
+            returns=flat(ret),
+        )
+        ts, losses = ppo.update(ts, batch, k_upd, self.net, self.ppo)
+        metrics = {**losses, **_episode_metrics(stats), "reward/total": jnp.mean(traj["reward"])}
+        return Carry(ts, state, obs, memory, key), metrics
+
+
+def _episode_metrics(stats: dict) -> dict:
+    """Means over the episodes that finished this iteration (count in "episodes")."""
+    done = stats["done"].astype(jnp.float32)
+    count = jnp.sum(done)
+    out = {"episodes": count, "step_in_fov": jnp.mean(stats["step_in_fov"])}
+    for k in ("in_fov_rate", "capture", "out_of_bounds", "mean_distance", "smoothness", "length"):
+        out[f"episode/{k}"] = jnp.sum(stats[k].astype(jnp.float32) * done) / jnp.maximum(count, 1)
+    for k, v in stats.items():
+        if k.startswith("reward/"):
+            out[k] = jnp.mean(v)
+    return out
