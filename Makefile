@@ -30,8 +30,10 @@ format: $(STAMP)
 	$(VENV)/bin/ruff format src tests benchmarks
 	$(VENV)/bin/ruff check --fix src tests benchmarks
 
-bench: $(STAMP)  ## throughput benchmarks (print tables; see benchmarks/)
+bench: $(STAMP)  ## benchmarks (print tables; see benchmarks/)
 	$(PY) benchmarks/sim_throughput.py
+	$(PY) benchmarks/env_throughput.py
+	$(PY) benchmarks/scripted_league.py
 
 lock: $(STAMP)  ## re-pin requirements.lock from the current environment
 	$(PY) -m pip freeze --exclude-editable | grep -v '^agilepe' > requirements.lock.new && mv requirements.lock.new requirements.lock
