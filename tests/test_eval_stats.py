@@ -39,10 +39,11 @@ def test_summarize_and_markdown():
         "evader_oob": np.zeros(4, bool),
         "mean_distance": np.array([1.0, 2.0, 3.0, 4.0]),
         "smoothness": np.zeros(4),
-        "length": np.full(4, 20.0),
+        "length": np.full(4, 1250),
     }
-    row = summarize(r)
+    row = summarize(r, 0.016)
     assert row["episodes"] == 4 and row["in_fov_rate"] == pytest.approx(0.5)
     assert row["capture"] == 0.25 and row["evader_oob"] == 0.0 and row["mean_distance"] == 2.5
+    assert row["mean_length_s"] == pytest.approx(20.0)
     text = markdown([{"pursuer": "scripted:pn", "evader": "scripted:flee", **row}])
     assert "| pn | 0.500 ±" in text and "25 / 25" in text

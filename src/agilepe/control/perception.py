@@ -80,7 +80,7 @@ def init_memory(key: Array, env: PursuitEvasion) -> Memory:
     """A fresh memory for one agent at the start of an episode."""
     o = env.cfg.max_opponents
     k1, k2 = jax.random.split(key)
-    lo, hi = _safe_box(env)
+    lo, hi = safe_box(env)
     return Memory(
         est_pos=jnp.zeros((o, 3)),
         est_vel=jnp.zeros((o, 3)),
@@ -96,7 +96,7 @@ def init_memory(key: Array, env: PursuitEvasion) -> Memory:
     )
 
 
-def _safe_box(env: PursuitEvasion, margin: float = 0.8) -> tuple[Array, Array]:
+def safe_box(env: PursuitEvasion, margin: float = 0.8) -> tuple[Array, Array]:
     """The part of the arena scripted agents aim into, `margin` inside every wall."""
     sx, sy, sz = env.cfg.arena
     m = min(margin, 0.45 * min(sx, sy, sz))
@@ -123,7 +123,7 @@ def view_from_observation(env: PursuitEvasion, obs: Array) -> View:
         vel=vel,
         opp_pos=opp_pos,
         opp_vel=vel + rel_v,
-        opp_heading=_unit(pos - opp_pos),
+        opp_heading=unit(pos - opp_pos),
         opp_visible=visible,
         opp_known=visible,
         opp_age=jnp.zeros(cfg.max_opponents),
@@ -175,7 +175,7 @@ def remember(view: View, mem: Memory, dt: float) -> tuple[View, Memory]:
         home_yaw=jnp.where(first, Q.yaw(view.quat), mem.home_yaw),
         started=jnp.bool_(True),
     )
-    heading = jnp.where(vis[:, None], view.opp_heading, _unit(view.pos - est_pos))
+    heading = jnp.where(vis[:, None], view.opp_heading, unit(view.pos - est_pos))
     view = view.replace(
         opp_pos=est_pos, opp_vel=est_vel, opp_known=known, opp_age=age, opp_heading=heading
     )
@@ -190,5 +190,6 @@ def nearest_opponent(view: View) -> tuple[Array, Array, Array, Array]:
     return view.opp_pos[i], view.opp_vel[i], view.opp_heading[i], view.opp_known[i]
 
 
-def _unit(v: Array) -> Array:
+def unit(v: Array) -> Array:
+    """v / |v| along the last axis (zero vectors stay near zero)."""
     return v / jnp.maximum(jnp.linalg.norm(v, axis=-1, keepdims=True), 1e-6)

@@ -5,7 +5,7 @@
     memory = policy.init(key, env, num_envs)
     actions, memory = policy.act(None, env, key, obs, state, memory)   # (B, team, 4)
 
-A policy drives every agent of its role in a batch of arenas; `params` is unused here and is
+A policy drives every agent of its role (`env.team(role)`) in a batch of arenas; `params` is unused here and is
 the slot where learned policies pass their weights, so both kinds share one interface.
 """
 
@@ -27,7 +27,7 @@ from agilepe.control.perception import (
     view_from_observation,
     view_from_state,
 )
-from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion
+from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion, select_arenas
 
 PERCEPTIONS = ("limited", "omniscient")
 
@@ -75,23 +75,15 @@ class ScriptedPolicy:
         suffix = ":omniscient" if self.perception == "omniscient" else ""
         return f"scripted:{self.name}{suffix}"
 
-    def agents(self, env: PursuitEvasion) -> range:
-        """Indices of the agents this policy drives."""
-        n = env.num_pursuers
-        return range(n) if self.role == "pursuer" else range(n, env.num_agents)
-
     def init(self, key: Array, env: PursuitEvasion, num_envs: int) -> Memory:
         """Fresh memories (num_envs, team, …)."""
-        k = len(self.agents(env))
+        k = len(env.team(self.role))
         keys = jax.random.split(key, num_envs * k).reshape(num_envs, k, -1)
         return jax.vmap(jax.vmap(lambda kk: init_memory(kk, env)))(keys)
 
     def reset_done(self, key: Array, env: PursuitEvasion, done: Array, memory: Memory) -> Memory:
         """Fresh memories for the arenas whose episode just ended."""
-        fresh = self.init(key, env, done.shape[0])
-        return jax.tree.map(
-            lambda f, m: jnp.where(done.reshape(-1, *([1] * (m.ndim - 1))), f, m), fresh, memory
-        )
+        return select_arenas(done, self.init(key, env, done.shape[0]), memory)
 
     def act(
         self,
@@ -109,7 +101,7 @@ class ScriptedPolicy:
         base = self.cfg.pursuer_speed if self.role == "pursuer" else self.cfg.evader_speed
         speed = jnp.asarray(base * speed_scale, jnp.float32)
         dt = env.cfg.sim.control_dt
-        team = list(self.agents(env))
+        team = list(env.team(self.role))
         b = obs.shape[0]
         keys = jax.random.split(key, b * len(team)).reshape(b, len(team), -1)
         actions, mems = [], []

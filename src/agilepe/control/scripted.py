@@ -16,7 +16,7 @@ from jax import Array
 
 from agilepe.config import Validated, bounded, nested
 from agilepe.control.geometric import ControllerConfig, accelerate
-from agilepe.control.perception import Memory, View, _safe_box, _unit, nearest_opponent
+from agilepe.control.perception import Memory, View, nearest_opponent, safe_box, unit
 from agilepe.env.pursuit_evasion import PursuitEvasion
 from agilepe.sim import quaternion as Q
 
@@ -133,7 +133,7 @@ def fly(
     return action, mem.replace(integral=integral)
 
 
-def limit_toward_walls(ctx: Ctx, view: View, v: Array) -> Array:
+def limit_approach(ctx: Ctx, view: View, v: Array) -> Array:
     """Cap the velocity toward each known opponent, each observed cylinder, and each wall, the
     floor and the ceiling, at the speed from which the braking acceleration still stops in
     front of it (outside the safety distance for opponents)."""
@@ -181,13 +181,26 @@ def velocity_accel(ctx: Ctx, view: View, v_des: Array, speed: Array) -> Array:
     can still stop before the walls."""
     n = jnp.linalg.norm(v_des)
     v_des = v_des * jnp.minimum(1.0, speed / jnp.maximum(n, 1e-6))
-    v_des = limit_toward_walls(ctx, view, v_des)
+    v_des = limit_approach(ctx, view, v_des)
     return ctx.cfg.velocity_gain * (v_des - view.vel)
 
 
-def goto_velocity(ctx: Ctx, view: View, target: Array, v_ff: Array, speed: Array) -> Array:
+def fly_velocity(
+    ctx: Ctx,
+    view: View,
+    mem: Memory,
+    v_des: Array,
+    speed: Array,
+    yaw: Array,
+    yaw_rate: Array | None = None,
+) -> tuple[Array, Memory]:
+    """Normalized action for a desired velocity: :func:`velocity_accel`, then :func:`fly`."""
+    return fly(ctx, view, mem, velocity_accel(ctx, view, v_des, speed), yaw, yaw_rate)
+
+
+def goto_velocity(ctx: Ctx, view: View, target: Array, v_ff: Array) -> Array:
     """Velocity toward a position setpoint clamped into the safe box, plus a feedforward."""
-    lo, hi = _safe_box(ctx.env)
+    lo, hi = safe_box(ctx.env)
     err = jnp.clip(target, lo, hi) - view.pos
     return v_ff + ctx.cfg.controller.position_gain * err
 
@@ -196,14 +209,15 @@ def goto_velocity(ctx: Ctx, view: View, target: Array, v_ff: Array, speed: Array
 
 
 def _search(ctx: Ctx, view: View, mem: Memory, speed: Array):
-    """No target known: drift to the arena centre at cruise height, turning to look around."""
+    """No target known: back to the arena centre at cruise height, turning to look around."""
     centre = jnp.array([0.0, 0.0, ctx.cfg.cruise_height])
-    v = goto_velocity(ctx, view, centre, jnp.zeros(3), 0.5 * speed)
-    return fly(
+    v = goto_velocity(ctx, view, centre, jnp.zeros(3))
+    return fly_velocity(
         ctx,
         view,
         mem,
-        velocity_accel(ctx, view, v, speed),
+        v,
+        speed,
         Q.yaw(view.quat),
         jnp.float32(ctx.cfg.search_rate),
     )
@@ -215,14 +229,21 @@ def _lost(view: View, target: Array, known: Array, standoff: float) -> Array:
     return ~known | (arrived & ~jnp.any(view.opp_visible))
 
 
+def _chase_or_search(
+    ctx: Ctx, view: View, mem: Memory, v: Array, speed: Array, tgt: Array, known: Array
+) -> tuple[Array, Memory]:
+    """Fly velocity `v` with the camera on the target, or search when it is lost."""
+    chase = fly_velocity(ctx, view, mem, v, speed, heading_to(view.pos, tgt))
+    return _pick(_lost(view, tgt, known, ctx.cfg.standoff), _search(ctx, view, mem, speed), chase)
+
+
 def pure_pursuit(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
     """Fly straight at the target (no lead), stopping at the standoff, camera on the target."""
     tgt, _, _, known = nearest_opponent(view)
     los = tgt - view.pos
     dist = jnp.linalg.norm(los)
-    v = _unit(los) * jnp.clip(1.5 * (dist - ctx.cfg.standoff), -speed, speed)
-    chase = fly(ctx, view, mem, velocity_accel(ctx, view, v, speed), heading_to(view.pos, tgt))
-    return _pick(_lost(view, tgt, known, ctx.cfg.standoff), _search(ctx, view, mem, speed), chase)
+    v = unit(los) * jnp.clip(1.5 * (dist - ctx.cfg.standoff), -speed, speed)
+    return _chase_or_search(ctx, view, mem, v, speed, tgt, known)
 
 
 def proportional_navigation(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
@@ -241,8 +262,7 @@ def proportional_navigation(ctx: Ctx, view: View, mem: Memory, key: Array, speed
     # As a velocity command one loop time ahead, so the speed cap and the wall and opponent
     # limits of the velocity layer apply to PN too.
     v = view.vel + (a_pn + a_close) / cfg.velocity_gain
-    chase = fly(ctx, view, mem, velocity_accel(ctx, view, v, speed), heading_to(view.pos, tgt))
-    return _pick(_lost(view, tgt, known, cfg.standoff), _search(ctx, view, mem, speed), chase)
+    return _chase_or_search(ctx, view, mem, v, speed, tgt, known)
 
 
 def direct_tracker(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
@@ -250,10 +270,9 @@ def direct_tracker(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
     height, matching its velocity, so the target stays on the camera axis."""
     tgt, tvel, _, known = nearest_opponent(view)
     los = _horizontal(tgt - view.pos)
-    ref = tgt - ctx.cfg.standoff * 1.3 * _unit(los)
-    v = goto_velocity(ctx, view, ref, tvel, speed)
-    chase = fly(ctx, view, mem, velocity_accel(ctx, view, v, speed), heading_to(view.pos, tgt))
-    return _pick(_lost(view, tgt, known, ctx.cfg.standoff), _search(ctx, view, mem, speed), chase)
+    ref = tgt - ctx.cfg.standoff * 1.3 * unit(los)
+    v = goto_velocity(ctx, view, ref, tvel)
+    return _chase_or_search(ctx, view, mem, v, speed, tgt, known)
 
 
 # ----- evaders ----------------------------------------------------------------------------
@@ -274,7 +293,7 @@ def flee(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
     """Run along the line of sight away from the pursuer; a potential field of walls and
     cylinders bends the path so the evader slides along walls instead of hitting them."""
     threat, _, _, known = nearest_opponent(view)
-    away = _horizontal(_unit(view.pos - threat))
+    away = _horizontal(unit(view.pos - threat))
     # Walls as a potential: (1/d − 1/d0) pushes grow steeply near the boundary; the centre
     # pull keeps a cornered evader from settling where the flee and wall forces cancel.
     sx, sy, _ = ctx.env.cfg.arena
@@ -287,11 +306,9 @@ def flee(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
     )
     push = jnp.concatenate([0.6 * field, jnp.zeros(1)])
     centre_pull = -0.15 * _horizontal(p)
-    v = speed * _unit(away + push + centre_pull) + _cruise(ctx, view)
-    v = jnp.where(known, v, goto_velocity(ctx, view, mem.home, jnp.zeros(3), speed))
-    return fly(
-        ctx, view, mem, velocity_accel(ctx, view, v, speed), _watch(view, mem, threat, known)
-    )
+    v = speed * unit(away + push + centre_pull) + _cruise(ctx, view)
+    v = jnp.where(known, v, goto_velocity(ctx, view, mem.home, jnp.zeros(3)))
+    return fly_velocity(ctx, view, mem, v, speed, _watch(view, mem, threat, known))
 
 
 def break_turn(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
@@ -300,50 +317,40 @@ def break_turn(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
     threat, _, p_heading, known = nearest_opponent(view)
     los = _horizontal(view.pos - threat)
     dist = jnp.linalg.norm(view.pos - threat)
-    in_cone = jnp.dot(p_heading, _unit(view.pos - threat)) > jnp.cos(
+    in_cone = jnp.dot(p_heading, unit(view.pos - threat)) > jnp.cos(
         jnp.radians(ctx.env.cfg.fov_half_angle) + 0.2
     )
-    perp = _unit(jnp.array([-los[1], los[0], 0.0]))
+    perp = unit(jnp.array([-los[1], los[0], 0.0]))
     side = jnp.where(jnp.dot(perp, -view.pos) >= 0.0, 1.0, -1.0)
-    dodge = (speed * (side * perp + 0.3 * _unit(los))) + _cruise(ctx, view)
-    hold = goto_velocity(ctx, view, mem.home, jnp.zeros(3), speed)
+    dodge = (speed * (side * perp + 0.3 * unit(los))) + _cruise(ctx, view)
+    hold = goto_velocity(ctx, view, mem.home, jnp.zeros(3))
     trigger = known & (dist < ctx.cfg.break_distance) & in_cone
     v = jnp.where(trigger, dodge, hold)
-    return fly(
-        ctx, view, mem, velocity_accel(ctx, view, v, speed), _watch(view, mem, threat, known)
-    )
+    return fly_velocity(ctx, view, mem, v, speed, _watch(view, mem, threat, known))
 
 
 def weave(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
     """Move away from the pursuer while oscillating sideways across its line of sight."""
     threat, _, _, known = nearest_opponent(view)
     los = jnp.where(known, _horizontal(view.pos - threat), jnp.array([1.0, 0.0, 0.0]))
-    perp = _unit(jnp.array([-los[1], los[0], 0.0]))
+    perp = unit(jnp.array([-los[1], los[0], 0.0]))
     phase = 2 * jnp.pi * mem.timer / ctx.cfg.weave_period
     lateral = mem.side * jnp.sin(phase) * perp
-    v = (
-        speed * (0.9 * lateral + 0.4 * _unit(los))
-        - 0.3 * _horizontal(view.pos)
-        + _cruise(ctx, view)
-    )
-    return fly(
-        ctx, view, mem, velocity_accel(ctx, view, v, speed), _watch(view, mem, threat, known)
-    )
+    v = speed * (0.9 * lateral + 0.4 * unit(los)) - 0.3 * _horizontal(view.pos) + _cruise(ctx, view)
+    return fly_velocity(ctx, view, mem, v, speed, _watch(view, mem, threat, known))
 
 
 def waypoints(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
     """Fly between random waypoints in the safe box; a new one on arrival or timeout."""
-    lo, hi = _safe_box(ctx.env)
+    lo, hi = safe_box(ctx.env)
     threat, _, _, known = nearest_opponent(view)
     arrived = jnp.linalg.norm(mem.waypoint - view.pos) < 0.4
     timeout = jnp.mod(mem.timer, ctx.cfg.waypoint_timeout) < ctx.env.cfg.sim.control_dt
     fresh = jax.random.uniform(key, (3,), minval=lo, maxval=hi)
     wp = jnp.where(arrived | timeout, fresh, mem.waypoint)
     mem = mem.replace(waypoint=wp)
-    v = goto_velocity(ctx, view, wp, jnp.zeros(3), speed)
-    return fly(
-        ctx, view, mem, velocity_accel(ctx, view, v, speed), _watch(view, mem, threat, known)
-    )
+    v = goto_velocity(ctx, view, wp, jnp.zeros(3))
+    return fly_velocity(ctx, view, mem, v, speed, _watch(view, mem, threat, known))
 
 
 def fast_spin(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
@@ -353,12 +360,13 @@ def fast_spin(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
     theta = jnp.arctan2(view.pos[1], view.pos[0]) + omega * 0.25
     ref = jnp.array([r * jnp.cos(theta), r * jnp.sin(theta), ctx.cfg.cruise_height])
     tangent = omega * r * jnp.array([-jnp.sin(theta), jnp.cos(theta), 0.0])
-    v = goto_velocity(ctx, view, ref, tangent, speed)
-    return fly(
+    v = goto_velocity(ctx, view, ref, tangent)
+    return fly_velocity(
         ctx,
         view,
         mem,
-        velocity_accel(ctx, view, v, speed),
+        v,
+        speed,
         Q.yaw(view.quat),
         mem.side * jnp.float32(ctx.cfg.spin_rate),
     )
@@ -366,8 +374,8 @@ def fast_spin(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
 
 def hover(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
     """Hold the spawn point and heading: a static target."""
-    v = goto_velocity(ctx, view, mem.home, jnp.zeros(3), speed)
-    return fly(ctx, view, mem, velocity_accel(ctx, view, v, speed), mem.home_yaw)
+    v = goto_velocity(ctx, view, mem.home, jnp.zeros(3))
+    return fly_velocity(ctx, view, mem, v, speed, mem.home_yaw)
 
 
 def _pick(cond: Array, a: tuple[Array, Memory], b: tuple[Array, Memory]):

@@ -113,6 +113,13 @@ class PursuitEvasion:
         self._tables = observation.team_tables(self.cfg)
         self.nominal_half_angle = math.radians(self.cfg.fov_half_angle)
 
+    def team(self, role: str) -> range:
+        """Agent indices of a role: pursuers first, then evaders."""
+        if role not in ("pursuer", "evader"):
+            raise ValueError(f"role = {role!r} must be 'pursuer' or 'evader'")
+        n = self.num_pursuers
+        return range(n) if role == "pursuer" else range(n, self.num_agents)
+
     # ----- runtime parameters -------------------------------------------------------------
 
     def default_params(self) -> EnvParams:
@@ -349,6 +356,7 @@ class PursuitEvasion:
         info = {
             "terminated": terminated,
             "truncated": truncated,
+            "left": left,
             "reward_terms": terms,
             "in_fov": jnp.any(pe_seen, axis=1),
             "episode": {
@@ -421,9 +429,14 @@ def reset_finished(
 
     def every(stepped):
         fresh = jax.vmap(env._initial_state)(jax.random.split(key, b), stepped.params)
-        return jax.vmap(_select)(done, fresh, stepped)
+        return select_arenas(done, fresh, stepped)
 
     return jax.lax.cond(jnp.sum(done) <= r, some, every, stepped)
+
+
+def select_arenas(done: Array, fresh, stepped):
+    """Per arena of a batch (leading axis): `fresh` where `done`, else `stepped` (any pytree)."""
+    return jax.vmap(_select)(done, fresh, stepped)
 
 
 def _select(done: Array, fresh: EnvState, stepped: EnvState) -> EnvState:
@@ -439,4 +452,5 @@ __all__ = [
     "batch_reset",
     "batch_step",
     "reset_finished",
+    "select_arenas",
 ]

@@ -9,7 +9,7 @@ import jax
 import numpy as np
 
 from agilepe.config import ConfigError, load_yaml, override
-from agilepe.control.registry import REGISTRY, resolve
+from agilepe.control.registry import REGISTRY, names, resolve
 from agilepe.env import EnvConfig, PursuitEvasion
 
 
@@ -58,9 +58,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     strength = np.float32(1.0 if args.randomize else 0.0)
     console = Console(stderr=True)
     if args.table:
-        pairs = len([k for k, s in REGISTRY.items() if s.role == "pursuer"]) * len(
-            [k for k, s in REGISTRY.items() if s.role == "evader"]
-        )
+        pairs = len(names("pursuer")) * len(names("evader"))
         with Progress(console=console, transient=True) as bar:
             task = bar.add_task("scripted league", total=pairs)
 
@@ -89,8 +87,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
             evader_params=e_params,
             env_params=params,
         )
-    r["length"] = r["length"] * env.cfg.sim.control_dt
-    row = {"pursuer": args.pursuer, "evader": args.evader, **summarize(r)}
+    row = {"pursuer": args.pursuer, "evader": args.evader, **summarize(r, env.cfg.sim.control_dt)}
     if args.json:
         print(json.dumps(row))
         return 0

@@ -15,8 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from agilepe.env import arena
-from agilepe.env.pursuit_evasion import EnvParams, PursuitEvasion
+from agilepe.env.pursuit_evasion import EnvParams, PursuitEvasion, select_arenas
 
 METRICS = ("in_fov_rate", "capture", "out_of_bounds", "mean_distance", "smoothness", "length")
 """Per-episode results `play` returns (plus pursuer_oob, evader_oob, collision)."""
@@ -78,23 +77,16 @@ def _play(env, pursuer, evader, key, episodes, p_params, e_params, params, recor
         actions = jnp.concatenate([a_p, a_e], axis=1)
         stepped, _, done, info = jax.vmap(env.advance)(state, actions)
         ends = done & ~finished
-        pos = stepped.drones.pos
-        left = arena.out_of_bounds(pos, env.cfg) | jax.vmap(
-            lambda p, c: arena.inside_obstacle(p, c, env.cfg.drone_radius)
-        )(pos, stepped.obstacles)
-        ep = info["episode"]
+        left = info["left"]
         now = {
-            **{k: ep[k] for k in ("in_fov_rate", "capture", "out_of_bounds", "mean_distance")},
-            "smoothness": ep["smoothness"],
-            "length": ep["length"],
+            **{k: info["episode"][k] for k in METRICS},
             "pursuer_oob": jnp.any(left[:, :n], axis=1),
             "evader_oob": jnp.any(left[:, n:], axis=1),
             "collision": info["terminated"] & ~jnp.any(left, axis=1),
         }
         result = jax.tree.map(lambda r, x: jnp.where(ends, x, r), result, now)
         # Finished arenas stay frozen at their last state (their later steps are discarded).
-        keep = lambda old, new: jnp.where(finished.reshape(-1, *([1] * (new.ndim - 1))), old, new)
-        state = jax.tree.map(keep, state, stepped)
+        state = select_arenas(finished, state, stepped)
         obs = jax.vmap(env.observe)(state)
         finished = finished | done
         rec = {}

@@ -13,8 +13,9 @@ from agilepe.eval.match import play
 from agilepe.eval.stats import mean_ci, wilson
 
 
-def summarize(result: dict[str, np.ndarray]) -> dict[str, float]:
-    """Mean in-FOV rate with its 95 % CI, capture / out-of-bounds rates (Wilson), and means."""
+def summarize(result: dict[str, np.ndarray], control_dt: float) -> dict[str, float]:
+    """Mean in-FOV rate with its 95 % CI, capture / out-of-bounds rates (Wilson), and means;
+    episode lengths (in steps) become seconds with `control_dt`."""
     n = int(result["in_fov_rate"].shape[0])
     fov, fov_ci = mean_ci(result["in_fov_rate"])
     row = {"episodes": n, "in_fov_rate": fov, "in_fov_ci95": fov_ci}
@@ -23,7 +24,7 @@ def summarize(result: dict[str, np.ndarray]) -> dict[str, float]:
         row.update({k: rate, f"{k}_ci95": (lo, hi)})
     row["mean_distance"] = float(np.mean(result["mean_distance"]))
     row["smoothness"] = float(np.mean(result["smoothness"]))
-    row["mean_length_s"] = float(np.mean(result["length"]))
+    row["mean_length_s"] = float(np.mean(result["length"]) * control_dt)
     return row
 
 
@@ -52,8 +53,7 @@ def scripted_table(
             r = play(
                 env, resolve(p), resolve(e), jax.random.PRNGKey(seed), episodes, env_params=params
             )
-            r["length"] = r["length"] * env.cfg.sim.control_dt
-            rows.append({"pursuer": p, "evader": e, **summarize(r)})
+            rows.append({"pursuer": p, "evader": e, **summarize(r, env.cfg.sim.control_dt)})
     return rows
 
 

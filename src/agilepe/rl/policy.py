@@ -1,4 +1,4 @@
-"""A learned policy behind the same interface as the scripted ones (`agents`, `init`, `act`).
+"""A learned policy behind the same interface as the scripted ones (`init`, `reset_done`, `act`).
 
 Its weights travel as the `params` argument (actor parameters and observation statistics), so
 a frozen opponent, an evaluated checkpoint and a pool member all run through one compiled
@@ -44,11 +44,6 @@ class LearnedPolicy:
     """Act with the mean (evaluation) or sample (training opponents keep exploring: no)."""
     label: str = "learned"
 
-    def agents(self, env: PursuitEvasion) -> range:
-        """Indices of the agents this policy drives."""
-        n = env.num_pursuers
-        return range(n) if self.role == "pursuer" else range(n, env.num_agents)
-
     def init(self, key: Array, env: PursuitEvasion, num_envs: int) -> Array:
         """No memory: a feed-forward policy (its history is in the observation)."""
         return jnp.zeros((num_envs,))
@@ -68,8 +63,8 @@ class LearnedPolicy:
         speed_scale: Array | float = 1.0,
     ) -> tuple[Array, Array]:
         """Actions (B, team, 4) from raw observations (B, A, D)."""
-        team = list(self.agents(env))
-        o = obs[:, team[0] : team[-1] + 1]
+        team = env.team(self.role)
+        o = obs[:, team.start : team.stop]
         if self.ppo.normalize_observations:
             o = N.normalize(params["obs_stats"], o, self.ppo.obs_clip)
         mean, log_std = actor_dist(params["actor"], o, self.net)

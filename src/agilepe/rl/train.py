@@ -64,12 +64,6 @@ class Trainer:
     ppo: PPOConfig
     total_iterations: int
 
-    @property
-    def team(self) -> list[int]:
-        """Agent indices of the learner."""
-        n = self.env.num_pursuers
-        return list(range(n)) if self.role == "pursuer" else list(range(n, self.env.num_agents))
-
     def init(self, key: Array) -> Carry:
         """Fresh networks, optimizer, arenas and opponent memory."""
         k_net, k_env, k_opp, key = jax.random.split(key, 4)
@@ -84,8 +78,8 @@ class Trainer:
     @functools.partial(jax.jit, static_argnums=0)
     def iteration(self, carry: Carry, cur: Curriculum, opp_params=None) -> tuple[Carry, dict]:
         """Collect num_steps × num_envs steps, then one PPO update."""
-        env, team = self.env, self.team
-        lo, hi = team[0], team[-1] + 1
+        env = self.env
+        lo, hi = env.team(self.role).start, env.team(self.role).stop
         ts = carry.train
         w = carry.env_state.params.reward.replace(smooth=cur.smooth_weight)
         params = carry.env_state.params.replace(
@@ -96,13 +90,13 @@ class Trainer:
         state = carry.env_state.replace(params=params)
 
         def step(c, key):
-            obs, state, memory = c
+            obs_t, state, memory = c
             k_a, k_o, k_r, k_m = jax.random.split(key, 4)
             critic_in = jax.vmap(env.global_state)(state)[:, lo:hi]
-            action, logp = ppo.act(ts, k_a, obs[:, lo:hi], self.net, self.ppo)
+            action, logp = ppo.act(ts, k_a, obs_t[:, lo:hi], self.net, self.ppo)
             v_batch, v_raw = ppo.predict_values(ts, critic_in, self.net, self.ppo)
             a_opp, memory = self.opponent.act(
-                opp_params, env, k_o, obs, state, memory, cur.opponent_speed
+                opp_params, env, k_o, obs_t, state, memory, cur.opponent_speed
             )
             mine = action + action_offset(env)
             if self.role == "pursuer":
@@ -119,7 +113,7 @@ class Trainer:
             obs = jax.vmap(env.observe)(state)
             k = hi - lo
             sample = {
-                "obs": c[0][:, lo:hi],
+                "obs": obs_t[:, lo:hi],
                 "critic_in": critic_in,
                 "actions": action,
                 "logp": logp,
