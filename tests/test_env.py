@@ -313,3 +313,40 @@ def arena_oob(pos, env):
     from agilepe.env import arena
 
     return jnp.any(arena.out_of_bounds(pos, env.cfg))
+
+
+def test_spawn_scale_is_a_runtime_value():
+    """Halving spawn_scale halves the separation range, without a recompile."""
+    env = PursuitEvasion(EnvConfig())
+    reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
+    keys = jax.random.split(jax.random.PRNGKey(3), 256)
+    lo, hi = env.cfg.spawn_separation
+    means = []
+    for scale in (1.0, 0.5):
+        params = env.default_params().replace(spawn_scale=jnp.float32(scale))
+        _, state = reset(keys, params)
+        pos = np.asarray(state.drones.pos)
+        d = np.linalg.norm(pos[:, 0] - pos[:, 1], axis=-1)
+        s_lo = max(lo * scale, env.cfg.safety_distance)
+        assert np.quantile(d, 0.95) <= hi * scale + 1e-3
+        assert np.quantile(d, 0.05) >= s_lo - 1e-3
+        means.append(d.mean())
+    assert means[1] == pytest.approx(0.5 * means[0], rel=0.1)
+    assert reset._cache_size() == 1
+
+
+def test_speed_cost_is_capped_and_crashing_never_pays():
+    """A diverging drone pays w·cap per step; one horizon of the worst core costs no more
+    than the terminal penalty, so a watched evader gains nothing by leaving the arena."""
+    from agilepe.env.reward import speed_cost
+
+    cfg = EnvConfig()
+    r = cfg.reward
+    fast = jnp.array([[100.0, 0.0, 0.0], [r.speed_limit + 0.5, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    cost = np.asarray(speed_cost(cfg, jnp.float32(r.speed), fast))
+    assert cost[0] == pytest.approx(-r.speed * r.speed_cap)
+    assert cost[1] == pytest.approx(-r.speed * (math.exp(r.speed_sharpness * 0.5) - 1), rel=1e-5)
+    assert cost[2] == 0.0
+    gamma = 0.99
+    assert r.out_of_bounds >= r.fov_dist / (1 - gamma)
+    assert r.collision >= r.fov_dist / (1 - gamma)

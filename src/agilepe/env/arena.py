@@ -119,10 +119,11 @@ def spawn_uniforms(cfg: EnvConfig) -> int:
     return cfg.num_agents * spawn_candidates(cfg) * 4
 
 
-def spawn_positions(u: Array, cfg: EnvConfig, cylinders: Array) -> Array:
+def spawn_positions(u: Array, cfg: EnvConfig, cylinders: Array, scale: Array = 1.0) -> Array:
     """Pursuer then evader positions (A, 3) inside the spawn box, clear of obstacles.
 
-    `u` holds :func:`spawn_uniforms` uniform numbers in [0, 1).
+    `u` holds :func:`spawn_uniforms` uniform numbers in [0, 1). `scale` multiplies the
+    `spawn_separation` range (a runtime curriculum value), never below the safety distance.
 
     Pursuers are uniform in the box. Each evader is proposed at a distance drawn from
     `spawn_separation` from a random pursuer, at a bearing within ±135° of the direction to the
@@ -137,13 +138,13 @@ def spawn_positions(u: Array, cfg: EnvConfig, cylinders: Array) -> Array:
     clearance = cfg.obstacle_gap + cfg.drone_radius
     n, a = cfg.num_pursuers, cfg.num_agents
     u = u.reshape(a, spawn_candidates(cfg), 4)
+    s_lo, s_hi = (jnp.maximum(x * scale, cfg.safety_distance) for x in cfg.spawn_separation)
     placed: list[Array] = []
     for i in range(a):
         ui = u[i]
         if i < n:
             cand = box_lo + ui[:, :3] * (box_hi - box_lo)
         else:
-            s_lo, s_hi = cfg.spawn_separation
             dist = s_lo + ui[:, 0] * (s_hi - s_lo)
             which = jnp.minimum((ui[:, 3] * n).astype(jnp.int32), n - 1)
             anchor = jnp.broadcast_to(placed[0], (ui.shape[0], 3))
@@ -170,9 +171,7 @@ def spawn_positions(u: Array, cfg: EnvConfig, cylinders: Array) -> Array:
             ok &= jnp.all(d >= cfg.safety_distance, axis=-1)
             if i >= n:
                 nearest = jnp.min(d[:, :n], axis=-1)
-                ok &= (nearest >= cfg.spawn_separation[0] - 1e-4) & (
-                    nearest <= cfg.spawn_separation[1] + 1e-4
-                )
+                ok &= (nearest >= s_lo - 1e-4) & (nearest <= s_hi + 1e-4)
         # If no proposal fits, the last one, clamped into the box (never outside the arena).
         placed.append(jnp.clip(_first_valid(cand, ok), box_lo, box_hi))
     return jnp.stack(placed)

@@ -22,6 +22,8 @@ class RewardConfig(Validated):
     """Weight of the overspeed cost w·(exp(k·(|v| − v_max)) − 1) above the limit."""
     speed_sharpness: float = bounded(2.0, 0.0, 20.0)
     """k (s/m) of the exponential overspeed cost."""
+    speed_cap: float = bounded(10.0, 0.0, 1e6)
+    """Largest unweighted overspeed cost per step: a diverging drone pays w·cap, not e^(k·Δv)."""
     edge_margin: float = bounded(0.5, 0.0, 1.5)
     """Distance (m) from walls, floor and ceiling inside which the boundary cost applies."""
     edge: float = bounded(0.5, 0.0, 100.0)
@@ -30,10 +32,13 @@ class RewardConfig(Validated):
     """Weight of the quadratic proximity cost below the safety distance."""
     smooth: float = bounded(0.05, 0.0, 100.0)
     """Weight of the smoothness cost w·‖a_t − a_{t−1}‖² on normalized CTBR commands."""
-    out_of_bounds: float = bounded(10.0, 0.0, 1000.0)
-    """Terminal penalty for the agent that leaves the arena, touches the floor or hits an obstacle."""
-    collision: float = bounded(10.0, 0.0, 1000.0)
-    """Terminal penalty for both agents of a mid-air collision."""
+    out_of_bounds: float = bounded(100.0, 0.0, 10000.0)
+    """Terminal penalty for leaving the arena, touching the floor or hitting an obstacle.
+
+    At least one discounted horizon of the worst core reward (w_fov / (1 − γ) = 100 at γ = 0.99):
+    otherwise an evader that is being watched gains by crashing on purpose."""
+    collision: float = bounded(100.0, 0.0, 10000.0)
+    """Terminal penalty for both agents of a mid-air collision (as large, for the same reason)."""
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,8 @@ class EnvParams:
     """Domain-randomization strength ∈ [0, 1] for episodes started from now on."""
     reward: RewardWeights
     """Reward weights."""
+    spawn_scale: Array = 1.0
+    """Scale on `spawn_separation` for episodes started from now on (a curriculum eases it)."""
 
 
 @struct.dataclass
@@ -128,6 +130,7 @@ class PursuitEvasion:
             obs_half_angle=jnp.float32(self.nominal_half_angle),
             randomization=jnp.float32(1.0),
             reward=RewardWeights.from_config(self.cfg),
+            spawn_scale=jnp.float32(1.0),
         )
 
     @staticmethod
@@ -155,7 +158,7 @@ class PursuitEvasion:
         ]
         u_obs, u_spawn, u_dyn, u_yaw = jnp.split(uniform16(key, sum(sizes)), np.cumsum(sizes)[:-1])
         obstacles = arena.place_obstacles(u_obs, cfg)
-        pos = arena.spawn_positions(u_spawn, cfg, obstacles)
+        pos = arena.spawn_positions(u_spawn, cfg, obstacles, params.spawn_scale)
         dyn = randomization.sample_from_uniform(u_dyn.reshape(a, -1), cfg.sim, params.randomization)
         yaw = jnp.pi * (2.0 * u_yaw - 1.0)
         zeros = jnp.zeros_like(yaw)

@@ -56,10 +56,11 @@ def fov_dist_core(cfg: EnvConfig, w: Array, dist: Array, seen: Array) -> tuple[A
 
 
 def speed_cost(cfg: EnvConfig, w: Array, vel: Array) -> Array:
-    """−w·(exp(k·(|v| − v_max)) − 1) above the structural speed limit, else 0."""
+    """−w·min(exp(k·(|v| − v_max)) − 1, cap) above the structural speed limit, else 0."""
     excess = jnp.maximum(jnp.linalg.norm(vel, axis=-1) - cfg.reward.speed_limit, 0.0)
-    # Capped exponent: a finite cost however fast a diverging drone flies.
-    return -w * (jnp.exp(jnp.minimum(cfg.reward.speed_sharpness * excess, 20.0)) - 1.0)
+    # Capped: per-step costs that outgrow the terminal penalty teach a fast drone to crash.
+    raw = jnp.exp(jnp.minimum(cfg.reward.speed_sharpness * excess, 30.0)) - 1.0
+    return -w * jnp.minimum(raw, cfg.reward.speed_cap)
 
 
 def edge_cost(cfg: EnvConfig, w: Array, pos: Array) -> Array:
