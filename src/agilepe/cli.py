@@ -130,8 +130,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_config)
 
     from agilepe.eval.commands import add_commands
+    from agilepe.rl.commands import add_commands as add_train_commands
 
     add_commands(sub)
+    add_train_commands(sub)
     return parser
 
 
@@ -146,6 +148,13 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except Exception as e:
+        from agilepe.rl.checkpoint import CheckpointError
+
+        if isinstance(e, CheckpointError | FloatingPointError):
+            print(f"error: {e}", file=sys.stderr)
+            return 2 if isinstance(e, CheckpointError) else 1
+        raise
     except BrokenPipeError:  # output piped into `head` and the like
         sys.stderr.close()
         return 0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -21,14 +22,34 @@ def env_from_args(args: argparse.Namespace) -> PursuitEvasion:
     return PursuitEvasion(override(cfg, getattr(args, "set", None) or []))
 
 
-def load_policy(spec: str, role: str):
-    """A policy from its command-line name: `scripted:<name>[:omniscient]`."""
+def load_policy(spec: str, role: str, env: PursuitEvasion | None = None):
+    """(policy, params) from a command-line name: `scripted:<name>[:omniscient]` or a run dir.
+
+    A learned policy acts deterministically (its mean action). With `env`, its observation
+    size must match the environment's.
+    """
     if spec.startswith("scripted:"):
         policy = resolve(spec)
         if policy.role != role:
             raise ConfigError(f"{spec} is a scripted {policy.role}, but --{role} needs a {role}")
         return policy, None
-    raise ConfigError(f"--{role} {spec!r}: expected scripted:<name> (see `agilepe list-opponents`)")
+    if Path(spec).is_dir():
+        from agilepe.rl.run import load_learned
+
+        policy, params, cfg = load_learned(spec, role, deterministic=True)
+        if env is not None:
+            trained = PursuitEvasion(cfg.env).obs_dim
+            if trained != env.obs_dim:
+                raise ConfigError(
+                    f"{spec} was trained on {trained}-dim observations, this env gives "
+                    f"{env.obs_dim}: use the run's env config (--env-config {spec}/config.yaml "
+                    "does not apply; pass matching --set options)"
+                )
+        return policy, params
+    raise ConfigError(
+        f"--{role} {spec!r}: expected scripted:<name> (see `agilepe list-opponents`) or a run "
+        "directory such as runs/NAME"
+    )
 
 
 def cmd_list_opponents(args: argparse.Namespace) -> int:
@@ -73,8 +94,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         else:
             print(markdown(rows))
         return 0
-    pursuer, p_params = load_policy(args.pursuer, "pursuer")
-    evader, e_params = load_policy(args.evader, "evader")
+    pursuer, p_params = load_policy(args.pursuer, "pursuer", env)
+    evader, e_params = load_policy(args.evader, "evader", env)
     params = env.default_params().replace(randomization=strength)
     with console.status(f"{args.episodes} episodes: {args.pursuer} vs {args.evader}…"):
         r = play(
@@ -115,9 +136,9 @@ def add_commands(sub) -> None:
     p.set_defaults(func=cmd_list_opponents)
 
     p = sub.add_parser("eval", help="evaluate a pursuer against an evader (or the scripted table)")
-    p.add_argument("--pursuer", default="scripted:pn", help="scripted:<name> (default scripted:pn)")
+    p.add_argument("--pursuer", default="scripted:pn", help="scripted:<name> or runs/NAME (default scripted:pn)")
     p.add_argument(
-        "--evader", default="scripted:flee", help="scripted:<name> (default scripted:flee)"
+        "--evader", default="scripted:flee", help="scripted:<name> or runs/NAME (default flee)"
     )
     p.add_argument("--episodes", type=int, default=512, help="episodes (one per arena)")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed of the initial conditions")

@@ -40,6 +40,8 @@ class Curriculum:
     """Scale of a scripted opponent's top speed."""
     smooth_weight: Array
     """Weight of the smoothness penalty (the second reward stage raises it)."""
+    spawn_scale: Array = 1.0
+    """Scale on the env's spawn separation range for new episodes."""
 
 
 @struct.dataclass
@@ -86,6 +88,7 @@ class Trainer:
             obs_half_angle=jnp.broadcast_to(cur.obs_half_angle, (self.ppo.num_envs,)),
             randomization=jnp.broadcast_to(cur.randomization, (self.ppo.num_envs,)),
             reward=jax.tree.map(lambda x: jnp.broadcast_to(x, (self.ppo.num_envs,)), w),
+            spawn_scale=jnp.broadcast_to(cur.spawn_scale, (self.ppo.num_envs,)),
         )
         state = carry.env_state.replace(params=params)
 

@@ -1,0 +1,324 @@
+"""The outer training loop of `agilepe train`: stages, curriculum, logs, checkpoints, resume.
+
+    run = TrainRun.create(cfg, "runs/NAME")      # or TrainRun.resume("runs/NAME")
+    run.train()                                   # until every stage of every role is done
+
+Each learning role has its own jitted :class:`Trainer` against its fixed opponent. Stage one
+runs the online curriculum until its frame budget is spent or (after the curriculum ends) the
+role's metric plateaus; with `role: both` the two roles alternate iterations, which is the
+paper's warm-up. Stage two (reward refinement) warm-starts from stage one under full actuator
+noise and ramps the smoothness weight up. The checkpoints `stage1` and `final` are kept.
+
+Everything a resumed run needs is in the checkpoint: the whole training carry (parameters,
+optimizer and normalizer state, arenas, opponent memory, PRNG key) and, in its metadata, the
+iteration, each role's frames, stage, curriculum and plateau state, and the config. So a run
+killed at any moment and resumed reaches the same parameters as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from agilepe.config import ConfigError, dump_yaml, from_dict, to_dict
+from agilepe.env import PursuitEvasion
+from agilepe.rl import checkpoint as C
+from agilepe.rl.config_train import TrainConfig
+from agilepe.rl.curriculum import Curriculum, Plateau
+from agilepe.rl.normalize import RunningStats
+from agilepe.rl.policy import LearnedPolicy
+from agilepe.rl.runlog import RunLogger
+from agilepe.rl.train import Curriculum as Values
+from agilepe.rl.train import Trainer
+
+CONFIG_FILE = "config.yaml"
+FORMAT = 1
+"""Version of the checkpoint metadata layout written by this module."""
+
+
+def metric_of(role: str, step_in_fov: float) -> float:
+    """The number a role improves (higher is better): in-FOV rate, or 1 − it for an evader."""
+    return step_in_fov if role == "pursuer" else 1.0 - step_in_fov
+
+
+def load_learned(run_dir: str | Path, role: str, deterministic: bool = True):
+    """(LearnedPolicy, params, TrainConfig) of `role` from a run's latest checkpoint."""
+    tree, meta = C.load(run_dir)
+    cfg = config_of(meta, run_dir)
+    if role not in tree:
+        have = ", ".join(sorted(tree)) or "none"
+        raise ConfigError(f"{run_dir} holds no {role} (its learning roles: {have})")
+    ts = tree[role]["train"]
+    stats = RunningStats(**{k: jnp.asarray(v) for k, v in ts["obs_stats"].items()})
+    params = {"actor": jax.tree.map(jnp.asarray, ts["actor_params"]), "obs_stats": stats}
+    policy = LearnedPolicy(role, cfg.net, cfg.ppo, deterministic, label=str(run_dir))
+    return policy, params, cfg
+
+
+def config_of(meta: dict, where: Any) -> TrainConfig:
+    """The TrainConfig stored in a checkpoint's metadata, with a clear error if unusable."""
+    if meta.get("format") != FORMAT or "config" not in meta:
+        raise C.CheckpointError(f"{where}: not an `agilepe train` checkpoint (format {FORMAT})")
+    try:
+        return from_dict(TrainConfig, meta["config"])
+    except ConfigError as e:
+        raise C.CheckpointError(f"{where}: its stored config is not valid here: {e}") from None
+
+
+def make_opponent(spec: str, role: str):
+    """(policy, params) for an opponent spec: scripted:<name> or a run directory."""
+    if spec.startswith("scripted:"):
+        from agilepe.control.registry import resolve
+
+        return resolve(spec), None
+    if not Path(spec).is_dir():
+        raise ConfigError(f"opponent {spec!r} is neither scripted:<name> nor a run directory")
+    policy, params, _ = load_learned(spec, role, deterministic=False)
+    return policy, params
+
+
+@dataclass
+class Learner:
+    """One learning role: its trainer, carry, curriculum and progress (Python side)."""
+
+    role: str
+    trainer: Trainer
+    carry: Any
+    opp_params: Any
+    curriculum: Curriculum
+    plateau: Plateau
+    stage: int = 1
+    """1 (curriculum), 2 (refinement) or 3 (done)."""
+    frames: int = 0
+    """Frames trained in total."""
+    stage_frames: int = 0
+    """Frames trained in the current stage."""
+    converged: bool = False
+    last: dict = field(default_factory=dict)
+
+    def meta(self) -> dict:
+        """JSON-able progress for the checkpoint."""
+        return {
+            "stage": self.stage,
+            "frames": self.frames,
+            "stage_frames": self.stage_frames,
+            "converged": self.converged,
+            "curriculum": self.curriculum.state_dict(),
+            "plateau": self.plateau.state_dict(),
+        }
+
+
+class TrainRun:
+    """A training run in a directory: create or resume it, then `train()`."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: Path, learners: list[Learner], iteration: int):
+        self.cfg = cfg
+        self.run_dir = run_dir
+        self.learners = learners
+        self.iteration = iteration
+
+    # ----- construction --------------------------------------------------------------------
+
+    @staticmethod
+    def _learners(cfg: TrainConfig) -> list[Learner]:
+        env = PursuitEvasion(cfg.env)
+        key = jax.random.PRNGKey(cfg.seed)
+        out = []
+        stage1 = math.ceil(cfg.frames / cfg.frames_per_iteration)
+        stage2 = math.ceil(cfg.refine.frames / cfg.frames_per_iteration) if cfg.refine.enabled else 0
+        for i, role in enumerate(cfg.roles):
+            opponent, opp_params = make_opponent(cfg.opponent_for(role), _other(role))
+            trainer = Trainer(env, role, opponent, cfg.net, cfg.ppo, stage1 + stage2)
+            carry = trainer.init(jax.random.fold_in(key, i))
+            cur = Curriculum(cfg.curriculum, cfg.env.fov_half_angle)
+            c = cfg.convergence
+            plateau = Plateau(c.window, c.tolerance, c.min_iterations)
+            out.append(Learner(role, trainer, carry, opp_params, cur, plateau))
+        return out
+
+    @classmethod
+    def create(cls, cfg: TrainConfig, run_dir: str | Path) -> TrainRun:
+        """A fresh run; refuses a directory that already holds one (nothing is overwritten)."""
+        run_dir = Path(run_dir)
+        if C.latest(run_dir) is not None or (run_dir / CONFIG_FILE).exists():
+            raise ConfigError(
+                f"{run_dir} already holds a run: continue it with --resume {run_dir}, "
+                "or choose another --out"
+            )
+        run_dir.mkdir(parents=True, exist_ok=True)
+        dump_yaml(cfg, run_dir / CONFIG_FILE)
+        return cls(cfg, run_dir, cls._learners(cfg), 0)
+
+    @classmethod
+    def resume(cls, run_dir: str | Path) -> TrainRun:
+        """Continue a run from its latest checkpoint (or from scratch if it has none yet)."""
+        run_dir = Path(run_dir)
+        path = C.latest(run_dir)
+        if path is None:
+            if not (run_dir / CONFIG_FILE).exists():
+                raise ConfigError(f"--resume {run_dir}: no run there (no {CONFIG_FILE})")
+            from agilepe.config import load_yaml
+
+            cfg = load_yaml(TrainConfig, run_dir / CONFIG_FILE)
+            return cls(cfg, run_dir, cls._learners(cfg), 0)
+        _, meta = C.load(path)
+        cfg = config_of(meta, path)
+        learners = cls._learners(cfg)
+        like = {ln.role: ln.carry for ln in learners}
+        tree, meta = C.load(path, like=like)
+        for ln in learners:
+            m = meta["learners"][ln.role]
+            ln.carry = tree[ln.role]
+            ln.stage, ln.frames, ln.stage_frames = m["stage"], m["frames"], m["stage_frames"]
+            ln.converged = m["converged"]
+            ln.curriculum = Curriculum.from_state_dict(
+                cfg.curriculum, cfg.env.fov_half_angle, m["curriculum"]
+            )
+            ln.plateau = Plateau.from_state_dict(m["plateau"])
+        return cls(cfg, run_dir, learners, int(meta["iteration"]))
+
+    # ----- the loop ----------------------------------------------------------------------------
+
+    def stage_budget(self, stage: int) -> int:
+        """Frames of `stage` per role."""
+        return self.cfg.frames if stage == 1 else self.cfg.refine.frames
+
+    @property
+    def done(self) -> bool:
+        """Every role finished every stage."""
+        return all(ln.stage == 3 for ln in self.learners)
+
+    @property
+    def phase(self) -> int:
+        """The stage all roles are in: stage two starts when every role finished stage one."""
+        return min(ln.stage for ln in self.learners)
+
+    def values(self, ln: Learner) -> tuple[Values, dict]:
+        """The runtime curriculum values of a learner's next iteration (and their log form)."""
+        f32 = np.float32
+        cfg = self.cfg
+        smooth = cfg.env.reward.smooth
+        if ln.stage == 1:
+            v = ln.curriculum.values()
+        else:  # the curriculum's end, under the refinement's noise, with a smoothness ramp
+            c = cfg.curriculum
+            v = {
+                "obs_half_angle": math.radians(cfg.env.fov_half_angle),
+                "randomization": cfg.refine.randomization,
+                "opponent_speed": c.opponent_speed_end if c.enabled else 1.0,
+                "spawn_scale": c.spawn_separation_end if c.enabled else 1.0,
+            }
+            r = cfg.refine
+            t = min(ln.stage_frames / max(r.ramp_fraction * r.frames, 1.0), 1.0)
+            smooth += t * (r.smooth_weight - smooth)
+        log = {**v, "smooth_weight": smooth, "progress": ln.curriculum.progress}
+        log["obs_half_angle_deg"] = math.degrees(v["obs_half_angle"])
+        vals = Values(
+            obs_half_angle=f32(v["obs_half_angle"]),
+            randomization=f32(v["randomization"]),
+            opponent_speed=f32(v["opponent_speed"]),
+            smooth_weight=f32(smooth),
+            spawn_scale=f32(v["spawn_scale"]),
+        )
+        return vals, log
+
+    def step(self, ln: Learner) -> dict:
+        """One iteration of one learner, then its stage bookkeeping; returns the logged row."""
+        vals, cur_log = self.values(ln)
+        t0 = time.perf_counter()
+        carry, metrics = ln.trainer.iteration(ln.carry, vals, ln.opp_params)
+        metrics = jax.device_get(metrics)
+        dt = time.perf_counter() - t0
+        if not all(np.isfinite(metrics[k]) for k in ("policy_loss", "value_loss", "reward/total")):
+            raise FloatingPointError(
+                f"{ln.role} training diverged at iteration {self.iteration} (non-finite loss); "
+                f"the last good checkpoint is {C.latest(self.run_dir)}"
+            )
+        ln.carry = carry
+        n = self.cfg.frames_per_iteration
+        ln.frames += n
+        ln.stage_frames += n
+        self.iteration += 1
+        metric = metric_of(ln.role, float(metrics["step_in_fov"]))
+        if ln.stage == 1:
+            ln.curriculum.update(ln.stage_frames, metric)
+            if ln.curriculum.progress >= 1.0:
+                ln.plateau.update(metric)
+                if self.cfg.convergence.enabled and ln.plateau.plateaued:
+                    ln.converged = True
+        row = {f"{ln.role}/{k}": v for k, v in metrics.items()}
+        row.update({f"{ln.role}/curriculum/{k}": v for k, v in cur_log.items()})
+        row[f"{ln.role}/metric"] = metric
+        row[f"{ln.role}/frames"] = ln.frames
+        row[f"{ln.role}/stage"] = ln.stage
+        row["fps"] = n / dt
+        if ln.stage_frames >= self.stage_budget(ln.stage) or ln.converged and ln.stage == 1:
+            ln.stage = 2 if ln.stage == 1 and self.cfg.refine.enabled else 3
+            ln.stage_frames = 0
+        ln.last = row
+        return row
+
+    def save(self, name: str, keep: int | None = None) -> Path:
+        """Checkpoint every learner's carry and the run's progress under `name`."""
+        meta = {
+            "format": FORMAT,
+            "iteration": self.iteration,
+            "config": to_dict(self.cfg),
+            "learners": {ln.role: ln.meta() for ln in self.learners},
+        }
+        tree = {ln.role: ln.carry for ln in self.learners}
+        return C.save(self.run_dir, name, tree, meta, keep=keep)
+
+    def train(
+        self, max_iterations: int | None = None, on_iteration: Callable[[dict], None] | None = None
+    ) -> None:
+        """Iterate until done (or for `max_iterations` more iterations); logs and checkpoints."""
+        cfg = self.cfg
+        done_here = 0
+        with RunLogger(self.run_dir, self.iteration, cfg.tensorboard) as log:
+            while not self.done and (max_iterations is None or done_here < max_iterations):
+                phase = self.phase
+                for ln in self.learners:
+                    if ln.stage != phase:
+                        continue  # waits for the other role to finish this stage
+                    row = self.step(ln)
+                    log.log(self.iteration, row)
+                    done_here += 1
+                    if on_iteration is not None:
+                        on_iteration(row)
+                    if self.iteration % cfg.checkpoint_every == 0:
+                        self.save(f"iter_{self.iteration:08d}", keep=cfg.keep_checkpoints)
+                if phase == 1 and self.phase > 1:
+                    self.save("stage1")
+                if self.done:
+                    self.save("final")
+            log.flush()
+
+    def total_frames(self) -> int:
+        """Frames of every stage of every role, if no role converges early."""
+        per_role = self.cfg.frames + (self.cfg.refine.frames if self.cfg.refine.enabled else 0)
+        return per_role * len(self.learners)
+
+    def frames_done(self) -> int:
+        """Frames trained so far, counting a converged role's skipped frames as done."""
+        total = 0
+        for ln in self.learners:
+            s1, s2 = self.cfg.frames, self.cfg.refine.frames if self.cfg.refine.enabled else 0
+            if ln.stage == 1:
+                total += ln.stage_frames
+            elif ln.stage == 2:
+                total += s1 + ln.stage_frames
+            else:
+                total += s1 + s2
+        return total
+
+
+def _other(role: str) -> str:
+    return "evader" if role == "pursuer" else "pursuer"
