@@ -129,6 +129,50 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Play a few episodes and draw them (top and side views) into a PNG."""
+    from agilepe.eval.match import play
+    from agilepe.viz.replay import plot_replay
+
+    if not 1 <= args.episodes <= 16:
+        raise ConfigError(f"--episodes = {args.episodes} must be in [1, 16] (one row each)")
+    env = env_from_args(args)
+    pursuer, p_params = load_policy(args.pursuer, "pursuer", env)
+    evader, e_params = load_policy(args.evader, "evader", env)
+    params = env.default_params().replace(randomization=np.float32(1.0 if args.randomize else 0.0))
+    r = play(
+        env,
+        pursuer,
+        evader,
+        jax.random.PRNGKey(args.seed),
+        args.episodes,
+        pursuer_params=p_params,
+        evader_params=e_params,
+        env_params=params,
+        record=args.episodes,
+    )
+    titles = []
+    for i in range(args.episodes):
+        end = "captured" if r["capture"][i] else "out of bounds" if r["out_of_bounds"][i] else ""
+        secs = r["length"][i] * env.cfg.sim.control_dt
+        titles.append(f"episode {i}: in-FOV {r['in_fov_rate'][i]:.2f}, {secs:.1f} s {end}".strip())
+    t = r["trajectory"]
+    path = plot_replay(
+        args.out,
+        t["pos"],
+        t["vel"],
+        t["quat"],
+        env.num_pursuers,
+        arena=env.cfg.arena,
+        obstacles=t["obstacles"],
+        lengths=t["lengths"],
+        fov_half_angle_deg=env.cfg.fov_half_angle,
+        titles=titles,
+    )
+    print(f"{args.pursuer} (red) vs {args.evader} (blue): {args.episodes} episodes → {path}")
+    return 0
+
+
 def add_commands(sub) -> None:
     """Register `list-opponents` and `eval` on the `agilepe` sub-parser."""
     p = sub.add_parser("list-opponents", help="list the scripted pursuers and evaders")
@@ -154,3 +198,16 @@ def add_commands(sub) -> None:
     )
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("replay", help="draw a few episodes of a pursuer vs an evader into a PNG")
+    p.add_argument("--pursuer", default="scripted:pn", help="scripted:<name> or runs/NAME")
+    p.add_argument("--evader", default="scripted:flee", help="scripted:<name> or runs/NAME")
+    p.add_argument("--episodes", type=int, default=3, help="episodes to draw (1 to 16)")
+    p.add_argument("--seed", type=int, default=0, help="PRNG seed of the initial conditions")
+    p.add_argument("--randomize", action="store_true", help="domain randomization on")
+    p.add_argument("--out", default="replay.png", help="PNG path (default replay.png)")
+    p.add_argument("--env-config", help="environment config YAML")
+    p.add_argument(
+        "--set", action="append", metavar="FIELD=VALUE", help="override an env config field"
+    )
+    p.set_defaults(func=cmd_replay)

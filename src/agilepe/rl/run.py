@@ -248,8 +248,9 @@ class TrainRun:
         self.iteration += 1
         metric = metric_of(ln.role, float(metrics["step_in_fov"]))
         if ln.stage == 1:
+            at_full = ln.curriculum.progress >= 1.0  # this iteration ran at the curriculum's end
             ln.curriculum.update(ln.stage_frames, metric)
-            if ln.curriculum.progress >= 1.0:
+            if at_full:
                 ln.plateau.update(metric)
                 if self.cfg.convergence.enabled and ln.plateau.plateaued:
                     ln.converged = True
