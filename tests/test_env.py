@@ -350,3 +350,31 @@ def test_speed_cost_is_capped_and_crashing_never_pays():
     gamma = 0.99
     assert r.out_of_bounds >= r.fov_dist / (1 - gamma)
     assert r.collision >= r.fov_dist / (1 - gamma)
+
+
+def test_early_endings_forfeit_the_rest_of_the_episode(open_env):
+    """In-FOV rate is over the full horizon: a crashed or captured evader counts as seen for
+    the steps it did not play, a crashed pursuer leaves it unseen."""
+    env = open_env
+    horizon = env.cfg.episode_steps
+    _, state = env.reset(jax.random.PRNGKey(7))
+    # Pursuer at the origin facing +x; the evader 1 m ahead (seen), one step from the wall.
+    ahead = [[0.0, 0.0, 1.5], [1.0, 0.0, 1.5]]
+    evader_out = place(env, state, [[2.0, 0.0, 1.5], [3.2, 0.0, 1.5]])
+    info = one_step(env, evader_out)[4]
+    assert (
+        bool(info["terminated"])
+        and float(info["episode"]["in_fov_rate"]) >= (horizon - 1) / horizon - 1e-6
+    )
+    pursuer_out = place(env, state, [[-3.2, 0.0, 1.5], [0.0, 0.0, 1.5]])
+    info = one_step(env, pursuer_out)[4]
+    assert bool(info["terminated"]) and float(info["episode"]["in_fov_rate"]) <= 1 / horizon
+    hit = place(env, state, [[0.0, 0.0, 1.5], [0.15, 0.0, 1.5]])
+    info = one_step(env, hit)[4]
+    assert (
+        bool(info["episode"]["capture"])
+        and float(info["episode"]["in_fov_rate"]) >= (horizon - 1) / horizon - 1e-6
+    )
+    calm = place(env, state, ahead)
+    info = one_step(env, calm)[4]
+    assert not bool(info["terminated"])

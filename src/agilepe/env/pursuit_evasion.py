@@ -356,6 +356,12 @@ class PursuitEvasion:
         stepped = self._perceive(stepped.replace(stats=stats, commands=commands), vis_obs)
 
         steps = stats.steps.astype(jnp.float32)
+        # An episode that ends early is scored over the full horizon: the steps it did not play
+        # go to the side that did not fail. An evader that crashes or is captured counts as seen
+        # for the rest; a pursuer that crashes leaves it unseen. Crashing on purpose never pays.
+        n = cfg.num_pursuers
+        lost = left[n:] | jnp.any(pe_dist < cfg.collision_distance, axis=0)
+        forfeit = jnp.where(terminated & lost, cfg.episode_steps - steps, 0.0)
         info = {
             "terminated": terminated,
             "truncated": truncated,
@@ -363,7 +369,7 @@ class PursuitEvasion:
             "reward_terms": terms,
             "in_fov": jnp.any(pe_seen, axis=1),
             "episode": {
-                "in_fov_rate": jnp.mean(stats.in_fov) / steps,
+                "in_fov_rate": jnp.mean(stats.in_fov + forfeit) / cfg.episode_steps,
                 "mean_distance": jnp.mean(stats.distance) / steps,
                 "capture": stats.captured,
                 "out_of_bounds": stats.out_of_bounds,
