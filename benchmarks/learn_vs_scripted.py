@@ -59,7 +59,10 @@ def scripted_reference(env, role, opponent_name, episodes, seed=1234):
     for name in names(role):
         mine = resolve(name)
         pair = (mine, opp) if role == "pursuer" else (opp, mine)
-        rate = summarize(play(env, *pair, jax.random.PRNGKey(seed), episodes, env_params=p), env.cfg.sim.control_dt)
+        rate = summarize(
+            play(env, *pair, jax.random.PRNGKey(seed), episodes, env_params=p),
+            env.cfg.sim.control_dt,
+        )
         score = rate["in_fov_rate"] if role == "pursuer" else -rate["in_fov_rate"]
         if best is None or score > best[2]:
             best = (name, rate["in_fov_rate"], score)
@@ -96,7 +99,9 @@ def run_task(role, args, out_dir: Path) -> dict:
         if t >= next_eval:
             run.save("probe")
             pol, params, _ = load_learned(run.run_dir, role)
-            point["eval_in_fov"] = round(evaluate(env, role, pol, params, policy_opp, 128)["in_fov_rate"], 4)
+            point["eval_in_fov"] = round(
+                evaluate(env, role, pol, params, policy_opp, 128)["in_fov_rate"], 4
+            )
             next_eval += args.eval_every
             if not args.json:
                 print(
@@ -110,7 +115,9 @@ def run_task(role, args, out_dir: Path) -> dict:
     pol, params, _ = load_learned(run.run_dir, role)
     final = evaluate(env, role, pol, params, policy_opp, 512)
     ref_name, ref_rate = scripted_reference(env, role, opponent, 512)
-    beats = final["in_fov_rate"] > ref_rate if role == "pursuer" else final["in_fov_rate"] < ref_rate
+    beats = (
+        final["in_fov_rate"] > ref_rate if role == "pursuer" else final["in_fov_rate"] < ref_rate
+    )
     return {
         "role": role,
         "opponent": opponent,
@@ -140,8 +147,11 @@ def main() -> None:
     try:
         for role in tasks:
             if not args.json:
-                print(f"({'a' if role == 'pursuer' else 'b'}) {role} vs {TASKS[role][1]}, "
-                      f"{args.minutes:g} min from scratch", file=sys.stderr)
+                print(
+                    f"({'a' if role == 'pursuer' else 'b'}) {role} vs {TASKS[role][1]}, "
+                    f"{args.minutes:g} min from scratch",
+                    file=sys.stderr,
+                )
             results.append(run_task(role, args, out))
     finally:
         if not args.keep:
@@ -152,11 +162,15 @@ def main() -> None:
     for r in results:
         f, ref = r["final"], r["best_scripted"]
         want = ">" if r["role"] == "pursuer" else "<"
-        print(f"\n{r['role']} vs {r['opponent']}: {r['frames'] / 1e6:.1f} M frames in {r['minutes']:g} min")
+        print(
+            f"\n{r['role']} vs {r['opponent']}: {r['frames'] / 1e6:.1f} M frames in {r['minutes']:g} min"
+        )
         print("  seconds  frames(M)  train in-FOV  eval in-FOV")
         for pt in r["curve"]:
             if "eval_in_fov" in pt:
-                print(f"  {pt['seconds']:7.0f}  {pt['frames'] / 1e6:9.1f}  {pt['train_in_fov']:12.3f}  {pt['eval_in_fov']:11.3f}")
+                print(
+                    f"  {pt['seconds']:7.0f}  {pt['frames'] / 1e6:9.1f}  {pt['train_in_fov']:12.3f}  {pt['eval_in_fov']:11.3f}"
+                )
         print(
             f"  final (512 episodes, deterministic, nominal): in-FOV {f['in_fov_rate']:.3f} ± "
             f"{f['in_fov_ci95']:.3f}, capture {100 * f['capture']:.1f} %, out of bounds "

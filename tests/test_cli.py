@@ -1,4 +1,4 @@
-"""The `agilepe` command: help, demo measurements, clear errors."""
+"""The `agilepe` command: help, flight measurements, clear errors."""
 
 import json
 import subprocess
@@ -16,8 +16,8 @@ def test_help_lists_subcommands():
     assert "demo" in out.stdout and "config" in out.stdout
 
 
-def test_demo_measures_configured_delays(capsys):
-    assert main(["demo", "--json", "--duration", "3"]) == 0
+def test_fly_measures_configured_delays(capsys):
+    assert main(["fly", "--json", "--duration", "3"]) == 0
     rows = {r["maneuver"]: r for r in json.loads(capsys.readouterr().out)["rows"]}
     assert rows["hover"]["max_displacement_m"] < 1e-4
     assert abs(rows["thrust step"]["measured_delay_s"] - 0.045) <= 0.0016
@@ -27,8 +27,8 @@ def test_demo_measures_configured_delays(capsys):
     assert rows["roll flip"]["final_tilt_deg"] < 0.5  # a full roll comes back level
 
 
-def test_demo_table_output(capsys):
-    assert main(["demo", "--duration", "1"]) == 0
+def test_fly_table_output(capsys):
+    assert main(["fly", "--duration", "1"]) == 0
     out = capsys.readouterr().out
     assert "hover drift" in out and "thrust step" in out
 
@@ -37,11 +37,11 @@ def test_demo_table_output(capsys):
     "argv,needle",
     [
         (
-            ["demo", "--set", "actuator.thrust_delay=2"],
+            ["fly", "--set", "actuator.thrust_delay=2"],
             "actuator.thrust_delay = 2.0 is out of range",
         ),
-        (["demo", "--set", "substeps"], "must look like field.path=value"),
-        (["demo", "--duration", "-1"], "--duration must be > 0"),
+        (["fly", "--set", "substeps"], "must look like field.path=value"),
+        (["fly", "--duration", "-1"], "--duration must be > 0"),
         (["config", "/nonexistent.yaml"], "config file not found"),
     ],
 )

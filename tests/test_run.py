@@ -150,7 +150,9 @@ def test_both_roles_alternate_and_a_run_can_be_an_opponent(tmp_path):
     )
     run = TrainRun.create(cfg, tmp_path / "warm")
     run.train()
-    roles = [next(k.split("/")[0] for k in r if k.endswith("/stage")) for r in read_metrics(run.run_dir)]
+    roles = [
+        next(k.split("/")[0] for k in r if k.endswith("/stage")) for r in read_metrics(run.run_dir)
+    ]
     assert roles == ["pursuer", "evader", "pursuer", "evader"]
     evader = TrainRun.create(
         tiny("frames=512", "refine.enabled=false", role="evader", opponent=str(tmp_path / "warm")),
@@ -217,7 +219,15 @@ def test_sigkill_and_resume_reach_the_same_parameters(tmp_path):
     proc.wait()
     _, meta = C.load(tmp_path / "cut")
     assert meta["learners"]["pursuer"]["stage"] < 3, "the run finished before it was killed"
-    resume = [sys.executable, "-m", "agilepe", "train", "--quiet", "--resume", str(tmp_path / "cut")]
+    resume = [
+        sys.executable,
+        "-m",
+        "agilepe",
+        "train",
+        "--quiet",
+        "--resume",
+        str(tmp_path / "cut"),
+    ]
     subprocess.run(resume, check=True, env=env, capture_output=True)
     a, meta_a = C.load(tmp_path / "ref")
     b, meta_b = C.load(tmp_path / "cut")

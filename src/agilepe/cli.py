@@ -18,7 +18,7 @@ def _sim_config(args: argparse.Namespace):
     return override(cfg, args.set or [])
 
 
-def cmd_demo(args: argparse.Namespace) -> int:
+def cmd_fly(args: argparse.Namespace) -> int:
     """Fly the scripted CTBR maneuvers and print what was measured."""
     from rich.console import Console
     from rich.table import Table
@@ -117,21 +117,23 @@ def build_parser() -> argparse.ArgumentParser:
             help="override one config field, e.g. --set actuator.thrust_delay=0.05 (repeatable)",
         )
 
-    p = sub.add_parser("demo", help="fly scripted CTBR maneuvers and print the measured response")
+    p = sub.add_parser("fly", help="fly scripted CTBR maneuvers and print the measured response")
     sim_options(p)
     p.add_argument("--duration", type=float, default=3.0, help="flight time in seconds")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed")
     p.add_argument("--randomize", action="store_true", help="domain randomization on")
     p.add_argument("--json", action="store_true", help="print the measurements as JSON")
-    p.set_defaults(func=cmd_demo)
+    p.set_defaults(func=cmd_fly)
 
     p = sub.add_parser("config", help="show the documented defaults, or validate a YAML file")
     p.add_argument("file", nargs="?", help="YAML file to validate")
     p.set_defaults(func=cmd_config)
 
+    from agilepe.demo import add_command as add_demo
     from agilepe.eval.commands import add_commands
     from agilepe.rl.commands import add_commands as add_train_commands
 
+    add_demo(sub)
     add_commands(sub)
     add_train_commands(sub)
     return parser

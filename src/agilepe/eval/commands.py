@@ -180,7 +180,11 @@ def add_commands(sub) -> None:
     p.set_defaults(func=cmd_list_opponents)
 
     p = sub.add_parser("eval", help="evaluate a pursuer against an evader (or the scripted table)")
-    p.add_argument("--pursuer", default="scripted:pn", help="scripted:<name> or runs/NAME (default scripted:pn)")
+    p.add_argument(
+        "--pursuer",
+        default="scripted:pn",
+        help="scripted:<name> or runs/NAME (default scripted:pn)",
+    )
     p.add_argument(
         "--evader", default="scripted:flee", help="scripted:<name> or runs/NAME (default flee)"
     )

@@ -19,9 +19,10 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -132,7 +133,9 @@ class TrainRun:
         key = jax.random.PRNGKey(cfg.seed)
         out = []
         stage1 = math.ceil(cfg.frames / cfg.frames_per_iteration)
-        stage2 = math.ceil(cfg.refine.frames / cfg.frames_per_iteration) if cfg.refine.enabled else 0
+        stage2 = (
+            math.ceil(cfg.refine.frames / cfg.frames_per_iteration) if cfg.refine.enabled else 0
+        )
         for i, role in enumerate(cfg.roles):
             opponent, opp_params = make_opponent(cfg.opponent_for(role), _other(role))
             trainer = Trainer(env, role, opponent, cfg.net, cfg.ppo, stage1 + stage2)
