@@ -134,8 +134,11 @@ def build_parser() -> argparse.ArgumentParser:
     from agilepe.rl.commands import add_commands as add_train_commands
 
     add_demo(sub)
+    from agilepe.league.commands import add_commands as add_league_commands
+
     add_commands(sub)
     add_train_commands(sub)
+    add_league_commands(sub)
     return parser
 
 

@@ -32,16 +32,23 @@ def play(
     evader_params=None,
     env_params: EnvParams | None = None,
     record: int = 0,
+    ic_period: int | None = None,
 ) -> dict[str, np.ndarray]:
     """Per-episode results (episodes,) of `episodes` arenas, each playing one episode.
 
-    `record` > 0 also returns the trajectories of the first `record` arenas under "trajectory"
+    `ic_period` = k makes arena a start like arena a mod k (blocks of pairs that share initial
+    conditions with a k-episode match of the same key). `record` > 0 also returns the trajectories of the first `record` arenas under "trajectory"
     (pos, vel, quat (record, T, A, ·), obstacles (record, K, 4), lengths (record,)).
     """
     if episodes < 1:
         raise ValueError(f"episodes = {episodes} must be ≥ 1")
     params = env.default_params() if env_params is None else env_params
-    out = _play(env, pursuer, evader, key, episodes, pursuer_params, evader_params, params, record)
+    period = episodes if ic_period is None else ic_period
+    if period < 1 or episodes % period:
+        raise ValueError(f"ic_period = {ic_period} must divide episodes = {episodes}")
+    out = _play(
+        env, pursuer, evader, key, episodes, pursuer_params, evader_params, params, record, period
+    )
     out = jax.device_get(out)
     result = {k: np.asarray(v) for k, v in out.items() if k != "trajectory"}
     if record:
@@ -49,10 +56,11 @@ def play(
     return result
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1, 2, 4, 8))
-def _play(env, pursuer, evader, key, episodes, p_params, e_params, params, record):
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 4, 8, 9))
+def _play(env, pursuer, evader, key, episodes, p_params, e_params, params, record, period):
     k_reset, k_p, k_e, k_run = jax.random.split(key, 4)
-    obs, state = jax.vmap(lambda k: env.reset(k, params))(jax.random.split(k_reset, episodes))
+    reset_keys = jnp.tile(jax.random.split(k_reset, period), (episodes // period, 1))
+    obs, state = jax.vmap(lambda k: env.reset(k, params))(reset_keys)
     mem_p = pursuer.init(k_p, env, episodes)
     mem_e = evader.init(k_e, env, episodes)
     n = env.num_pursuers

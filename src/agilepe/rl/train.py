@@ -112,6 +112,8 @@ class Trainer:
             final_in = jax.vmap(env.global_state)(stepped)[:, lo:hi]
             _, v_next = ppo.predict_values(ts, final_in, self.net, self.ppo)
             state = reset_finished(env, k_r, stepped, done)
+            # Which pool member each arena faced (a PoolOpponent's memory), for win rates.
+            opp_index = memory["index"] if isinstance(memory, dict) and "index" in memory else None
             memory = self.opponent.reset_done(k_m, env, done, memory)
             obs = jax.vmap(env.observe)(state)
             k = hi - lo
@@ -139,6 +141,8 @@ class Trainer:
                 **{f"reward/{n}": v[:, lo:hi].mean(-1) for n, v in info["reward_terms"].items()},
                 "step_in_fov": info["in_fov"].any(-1),
             }
+            if opp_index is not None:
+                stats["opponent"] = opp_index
             return (obs, state, memory), (sample, stats)
 
         key, k_roll, k_upd = jax.random.split(carry.key, 3)
@@ -167,6 +171,12 @@ class Trainer:
         )
         ts, losses = ppo.update(ts, batch, k_upd, self.net, self.ppo)
         metrics = {**losses, **_episode_metrics(stats), "reward/total": jnp.mean(traj["reward"])}
+        if "opponent" in stats:  # per-episode results (T, B) for the league's win rates
+            metrics["episodes_detail"] = {
+                "done": stats["done"],
+                "in_fov_rate": stats["in_fov_rate"],
+                "opponent": stats["opponent"],
+            }
         return Carry(ts, state, obs, memory, key), metrics
 
 

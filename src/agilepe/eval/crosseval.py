@@ -1,0 +1,142 @@
+"""Cross-evaluation: every archived pursuer against every archived evader, plus the scripts.
+
+The learned block (P pursuers × E evaders × `episodes`) is one batched, jitted match: each
+arena gathers its own pursuer and evader member from the stacked pools. The scripted pursuer
+(an extra last row) and the scripted evader (an extra last column) play their own batched
+matches on the same initial conditions. The meta-game over the learned block is solved as a
+zero-sum game (pursuer maximizes the in-FOV rate).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from agilepe.control.registry import resolve
+from agilepe.env import PursuitEvasion
+from agilepe.eval.match import play
+from agilepe.eval.nash import solve_zero_sum
+from agilepe.league.opponent import PoolOpponent
+
+
+def _mean_by(values: np.ndarray, groups: np.ndarray, n: int) -> np.ndarray:
+    return np.bincount(groups, weights=values, minlength=n) / np.maximum(
+        np.bincount(groups, minlength=n), 1
+    )
+
+
+def payoff_matrix(
+    env: PursuitEvasion,
+    pools: dict,
+    episodes: int,
+    seed: int = 0,
+    scripted_pursuer: str | None = "scripted:pn",
+    scripted_evader: str | None = "scripted:flee",
+    randomization: float = 0.0,
+) -> dict:
+    """In-FOV rates (rows pursuers, columns evaders), labels, and the learned block's Nash.
+
+    `pools` maps role → (LearnedPolicy, Pool). Deterministic actions, nominal FOV.
+    """
+    (p_pol, p_pool), (e_pol, e_pool) = pools["pursuer"], pools["evader"]
+    p_opp = PoolOpponent(replace(p_pol, deterministic=True))
+    e_opp = PoolOpponent(replace(e_pol, deterministic=True))
+    P, E = p_pool.size, e_pool.size
+    params = env.default_params().replace(randomization=np.float32(randomization))
+    key = jax.random.PRNGKey(seed)
+    # Arena a plays pursuer a // (E·episodes) against evader (a // episodes) % E; episode k of
+    # every pair starts from the same initial conditions (those of a plain k-episode match).
+    pi = np.repeat(np.arange(P), E * episodes)
+    ei = np.tile(np.repeat(np.arange(E), episodes), P)
+    r = play(
+        env,
+        p_opp,
+        e_opp,
+        key,
+        P * E * episodes,
+        pursuer_params={"pool": p_pool.params, "index": pi},
+        evader_params={"pool": e_pool.params, "index": ei},
+        env_params=params,
+        ic_period=episodes,
+    )
+    block = _mean_by(r["in_fov_rate"], pi * E + ei, P * E).reshape(P, E)
+    rows = [m["name"] for m in p_pool.members()]
+    cols = [m["name"] for m in e_pool.members()]
+    matrix = np.full(
+        (P + (scripted_pursuer is not None), E + (scripted_evader is not None)), np.nan
+    )
+    matrix[:P, :E] = block
+    if scripted_evader is not None:
+        idx = np.repeat(np.arange(P), episodes)
+        r = play(
+            env,
+            p_opp,
+            resolve(scripted_evader),
+            key,
+            P * episodes,
+            pursuer_params={"pool": p_pool.params, "index": idx},
+            env_params=params,
+            ic_period=episodes,
+        )
+        matrix[:P, E] = _mean_by(r["in_fov_rate"], idx, P)
+        cols.append(scripted_evader)
+    if scripted_pursuer is not None:
+        idx = np.repeat(np.arange(E), episodes)
+        r = play(
+            env,
+            resolve(scripted_pursuer),
+            e_opp,
+            key,
+            E * episodes,
+            evader_params={"pool": e_pool.params, "index": idx},
+            env_params=params,
+            ic_period=episodes,
+        )
+        matrix[P, :E] = _mean_by(r["in_fov_rate"], idx, E)
+        rows.append(scripted_pursuer)
+    if scripted_pursuer is not None and scripted_evader is not None:
+        r = play(
+            env,
+            resolve(scripted_pursuer),
+            resolve(scripted_evader),
+            key,
+            episodes,
+            env_params=params,
+        )
+        matrix[P, E] = float(np.mean(r["in_fov_rate"]))
+    nash = solve_zero_sum(block)
+    return {
+        "rows": rows,
+        "cols": cols,
+        "matrix": matrix.tolist(),
+        "episodes": episodes,
+        "nash": {
+            "value": nash.value,
+            "pursuer_strategy": nash.row_strategy.tolist(),
+            "evader_strategy": nash.col_strategy.tolist(),
+            "pursuer_support": [rows[i] for i in nash.row_support],
+            "evader_support": [cols[i] for i in nash.col_support],
+        },
+    }
+
+
+def write_outputs(result: dict, out_dir: str | Path, title: str) -> list[Path]:
+    """payoff.json, payoff.csv and payoff.png (heatmap) in `out_dir`."""
+    from agilepe.viz.replay import plot_payoff
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [out / "payoff.json", out / "payoff.csv", out / "payoff.png"]
+    paths[0].write_text(json.dumps(result, indent=2))
+    with open(paths[1], "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["pursuer \\ evader", *result["cols"]])
+        for name, row in zip(result["rows"], result["matrix"]):
+            w.writerow([name, *(f"{x:.4f}" for x in row)])
+    plot_payoff(paths[2], np.asarray(result["matrix"]), result["rows"], result["cols"], title)
+    return paths

@@ -1,0 +1,88 @@
+"""A pool of frozen policies as one opponent: each arena plays its own member.
+
+    opp = PoolOpponent(LearnedPolicy("evader", net, ppo, deterministic=False))
+    params = {"pool": pool.params, "probs": probs}          # (capacity, ...) and (capacity,)
+    trainer = Trainer(env, "pursuer", opp, ...)             # the opponent interface of rl.train
+
+Every arena carries the index of the member it faces (in the opponent memory). When its episode
+ends the arena draws a new member from `probs` (inside the jitted rollout), so FSP and PFSP
+resample per arena at episode boundaries; the probabilities are an argument, so changing them
+never recompiles. With `params["index"]` (B,) the members are fixed instead (cross-evaluation).
+The forward pass gathers each arena's member parameters and runs one vmapped MLP.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion
+from agilepe.league.pool import gather
+from agilepe.rl import normalize as N
+from agilepe.rl.networks import actor_dist, gaussian_sample
+from agilepe.rl.policy import LearnedPolicy, action_offset
+
+
+@dataclass(frozen=True)
+class PoolOpponent:
+    """Members of a stacked pool, one per arena, behind the scripted-policy interface."""
+
+    policy: LearnedPolicy
+    """Architecture, role and sampling mode shared by every member."""
+
+    @property
+    def role(self) -> str:
+        """The pool's role."""
+        return self.policy.role
+
+    @property
+    def label(self) -> str:
+        """Name for tables."""
+        return f"pool:{self.policy.role}"
+
+    def init(self, key: Array, env: PursuitEvasion, num_envs: int) -> dict:
+        """Every arena draws its member on its first step."""
+        return {
+            "index": jnp.zeros((num_envs,), jnp.int32),
+            "fresh": jnp.ones((num_envs,), bool),
+        }
+
+    def reset_done(self, key: Array, env: PursuitEvasion, done: Array, memory: dict) -> dict:
+        """Arenas whose episode ended draw a new member on their next step."""
+        return {**memory, "fresh": memory["fresh"] | done}
+
+    def act(
+        self,
+        params: dict,
+        env: PursuitEvasion,
+        key: Array,
+        obs: Array,
+        state: EnvState,
+        memory: dict,
+        speed_scale: Array | float = 1.0,
+    ) -> tuple[Array, dict]:
+        """Actions (B, team, 4): each arena's member on its own observations."""
+        b = obs.shape[0]
+        k_draw, k_act = jax.random.split(key)
+        if "index" in params:
+            index = jnp.broadcast_to(jnp.asarray(params["index"], jnp.int32), (b,))
+        else:
+            logits = jnp.log(jnp.maximum(params["probs"], 0.0))
+            drawn = jax.random.categorical(k_draw, logits, shape=(b,)).astype(jnp.int32)
+            index = jnp.where(memory["fresh"], drawn, memory["index"])
+        member = gather(params["pool"], index)
+        team = env.team(self.role)
+        o = obs[:, team.start : team.stop]
+        cfg = self.policy
+
+        def one(p: dict, x: Array, k: Array) -> Array:
+            if cfg.ppo.normalize_observations:
+                x = N.normalize(p["obs_stats"], x, cfg.ppo.obs_clip)
+            mean, log_std = actor_dist(p["actor"], x, cfg.net)
+            return mean if cfg.deterministic else gaussian_sample(k, mean, log_std)
+
+        a = jax.vmap(one)(member, o, jax.random.split(k_act, b))
+        return a + action_offset(env), {"index": index, "fresh": jnp.zeros((b,), bool)}

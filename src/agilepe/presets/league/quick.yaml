@@ -1,0 +1,13 @@
+# League on a 2-core CPU: the train sub-config comes from presets/quick.yaml.
+rounds: 4
+round_frames: 2000000      # per role per round (each role trains on half the arenas)
+plateau_window: 10
+plateau_min_iterations: 40
+eval_episodes: 128
+checkpoint_every: 50
+train:
+  frames: 4000000          # warm-up budget per role
+  curriculum:
+    anneal_frames: 2000000
+league:
+  pool_capacity: 16
