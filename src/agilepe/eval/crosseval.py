@@ -71,33 +71,33 @@ def payoff_matrix(
         (P + (scripted_pursuer is not None), E + (scripted_evader is not None)), np.nan
     )
     matrix[:P, :E] = block
+    # The scripted column and row: one match per member on the same key, so a scripted
+    # opponent's own randomness (drawn per arena) matches a plain pair-by-pair evaluation.
     if scripted_evader is not None:
-        idx = np.repeat(np.arange(P), episodes)
-        r = play(
-            env,
-            p_opp,
-            resolve(scripted_evader),
-            key,
-            P * episodes,
-            pursuer_params={"pool": p_pool.params, "index": idx},
-            env_params=params,
-            ic_period=episodes,
-        )
-        matrix[:P, E] = _mean_by(r["in_fov_rate"], idx, P)
+        for i in range(P):
+            r = play(
+                env,
+                p_opp,
+                resolve(scripted_evader),
+                key,
+                episodes,
+                env_params=params,
+                pursuer_params={"pool": p_pool.params, "index": np.full(episodes, i)},
+            )
+            matrix[i, E] = float(np.mean(r["in_fov_rate"]))
         cols.append(scripted_evader)
     if scripted_pursuer is not None:
-        idx = np.repeat(np.arange(E), episodes)
-        r = play(
-            env,
-            resolve(scripted_pursuer),
-            e_opp,
-            key,
-            E * episodes,
-            evader_params={"pool": e_pool.params, "index": idx},
-            env_params=params,
-            ic_period=episodes,
-        )
-        matrix[P, :E] = _mean_by(r["in_fov_rate"], idx, E)
+        for j in range(E):
+            r = play(
+                env,
+                resolve(scripted_pursuer),
+                e_opp,
+                key,
+                episodes,
+                env_params=params,
+                evader_params={"pool": e_pool.params, "index": np.full(episodes, j)},
+            )
+            matrix[P, j] = float(np.mean(r["in_fov_rate"]))
         rows.append(scripted_pursuer)
     if scripted_pursuer is not None and scripted_evader is not None:
         r = play(
@@ -140,3 +140,33 @@ def write_outputs(result: dict, out_dir: str | Path, title: str) -> list[Path]:
             w.writerow([name, *(f"{x:.4f}" for x in row)])
     plot_payoff(paths[2], np.asarray(result["matrix"]), result["rows"], result["cols"], title)
     return paths
+
+
+def payoff_of_policies(
+    env: PursuitEvasion,
+    pursuers: list[tuple[str, object, object]],
+    evaders: list[tuple[str, object, object]],
+    episodes: int,
+    seed: int = 0,
+    randomization: float = 0.0,
+) -> dict:
+    """Payoff matrix of any policies, (label, policy, params) each, one match per pair.
+
+    Every pair plays the same `episodes` initial conditions (the key of `seed`), exactly as
+    the scripted league table does, so scripted members reproduce its numbers.
+    """
+    params = env.default_params().replace(randomization=np.float32(randomization))
+    key = jax.random.PRNGKey(seed)
+    matrix = np.zeros((len(pursuers), len(evaders)))
+    for i, (_, p, pp) in enumerate(pursuers):
+        for j, (_, e, ep) in enumerate(evaders):
+            r = play(
+                env, p, e, key, episodes, pursuer_params=pp, evader_params=ep, env_params=params
+            )
+            matrix[i, j] = float(np.mean(r["in_fov_rate"]))
+    return {
+        "rows": [x[0] for x in pursuers],
+        "cols": [x[0] for x in evaders],
+        "matrix": matrix.tolist(),
+        "episodes": episodes,
+    }

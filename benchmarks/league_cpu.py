@@ -1,0 +1,103 @@
+"""SP, FSP and PFSP on the quick preset with the same frame budget, on the CPU.
+
+    python benchmarks/league_cpu.py [--rounds 4] [--round-frames 2000000] [--out DIR] [--json]
+
+Each regime runs `agilepe league` (warm-up, then `--rounds` rounds of at most `--round-frames`
+frames per role; the round-end plateau rule is off so every regime spends the same budget).
+The script prints, per regime: the per-round table against the scripted opponents, the final
+cross-evaluation matrix (learned pools plus the scripted row and column) with its Nash value,
+and then the cross-regime match: each regime's final pursuer against every regime's final
+evader. Runs are kept in `--out` (default `runs/league_cpu`) and resumed if present.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from agilepe.env import PursuitEvasion
+from agilepe.eval.crosseval import payoff_matrix, payoff_of_policies
+from agilepe.league.commands import load_league_config, payoff_markdown, report_markdown
+from agilepe.league.run import LeagueRun, load_pools
+
+REGIMES = ("sp", "fsp", "pfsp")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--rounds", type=int, default=4)
+    p.add_argument("--round-frames", type=int, default=2_000_000, help="per role per round")
+    p.add_argument("--warmup-frames", type=int, default=4_000_000, help="per role")
+    p.add_argument("--episodes", type=int, default=64, help="cross-evaluation episodes per pair")
+    p.add_argument("--regimes", nargs="+", default=list(REGIMES), choices=REGIMES)
+    p.add_argument("--out", default="runs/league_cpu")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args()
+    out = Path(args.out)
+    results: dict = {}
+    for regime in args.regimes:
+        sets = [
+            f"rounds={args.rounds}",
+            f"round_frames={args.round_frames}",
+            f"train.frames={args.warmup_frames}",
+            "plateau_min_iterations=1000000000",
+        ]
+        path = out / regime
+        start = time.perf_counter()
+        if (path / "league.yaml").exists():
+            run = LeagueRun.resume(path)
+        else:
+            run = LeagueRun.create(load_league_config("quick", regime, sets), path)
+        print(f"{regime}: training in {path}", file=sys.stderr, flush=True)
+        run.train()
+        seconds = time.perf_counter() - start
+        cfg, pools = load_pools(path)
+        env = PursuitEvasion(cfg.train.env)
+        cross = payoff_matrix(
+            env,
+            pools,
+            args.episodes,
+            scripted_pursuer=cfg.train.pursuer_opponent,
+            scripted_evader=cfg.train.evader_opponent,
+        )
+        results[regime] = {
+            "seconds_this_call": seconds,
+            "frames_per_role": run.sides["pursuer"].frames,
+            "report": report_markdown(path),
+            "crosseval": cross,
+            "env": env,
+            "pools": pools,
+        }
+    finals = []
+    for regime, r in results.items():
+        for role in ("pursuer", "evader"):
+            policy, pool = r["pools"][role]
+            finals.append((regime, role, policy, pool.member_params(pool.size - 1)))
+    env = next(iter(results.values()))["env"]
+    ps = [(f"{g} final", pol, prm) for g, role, pol, prm in finals if role == "pursuer"]
+    es = [(f"{g} final", pol, prm) for g, role, pol, prm in finals if role == "evader"]
+    match = payoff_of_policies(env, ps, es, args.episodes)
+    if args.json:
+        clean = {
+            g: {k: v for k, v in r.items() if k not in ("env", "pools")} for g, r in results.items()
+        }
+        print(json.dumps({"regimes": clean, "cross_regime": match}))
+        return
+    for regime, r in results.items():
+        n = r["crosseval"]["nash"]
+        print(f"\n## {regime.upper()} ({r['frames_per_role'] / 1e6:.1f} M league frames per role)")
+        print(r["report"])
+        print(f"\ncross-evaluation ({args.episodes} episodes per pair):\n")
+        print(payoff_markdown(r["crosseval"]))
+        print(
+            f"\nNash value {n['value']:.3f}; supports {n['pursuer_support']} / {n['evader_support']}"
+        )
+    print("\n## Cross-regime: final pursuers (rows) vs final evaders (columns)\n")
+    print(payoff_markdown(match))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,207 @@
+"""The league loop: in-jit opponent draws, isolation of frozen opponents, pools across
+resume, cross-evaluation against the scripted table, the CLI."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from agilepe.cli import main
+from agilepe.control.registry import resolve
+from agilepe.env import EnvConfig, PursuitEvasion
+from agilepe.eval.crosseval import payoff_matrix, payoff_of_policies
+from agilepe.eval.table import scripted_table
+from agilepe.league.commands import load_league_config
+from agilepe.league.opponent import PoolOpponent
+from agilepe.league.pool import Pool
+from agilepe.league.run import LeagueRun, load_pools, read_rounds
+from agilepe.rl import ppo
+from agilepe.rl.config import NetworkConfig, PPOConfig
+from agilepe.rl.policy import LearnedPolicy, policy_params
+from agilepe.rl.train import Curriculum, Trainer
+
+NET = NetworkConfig(actor_hidden=(16,), critic_hidden=(16,))
+PPO = PPOConfig(num_envs=8, num_steps=8, minibatches=2, epochs=1)
+TINY = [
+    "train.ppo.num_envs=32",
+    "train.ppo.num_steps=16",
+    "train.ppo.minibatches=2",
+    "train.net.actor_hidden=[32, 32]",
+    "train.net.critic_hidden=[32, 32]",
+    "train.frames=512",
+    "train.curriculum.anneal_frames=256",
+    "round_frames=512",
+    "rounds=2",
+    "eval_episodes=4",
+    "checkpoint_every=1",
+    "train.tensorboard=false",
+]
+
+
+@pytest.fixture(scope="module")
+def env():
+    return PursuitEvasion(EnvConfig())
+
+
+def member(env, key, bias=None):
+    ts = ppo.init_train_state(key, env.obs_dim, env.global_state_dim, 4, NET, PPO, 1)
+    p = policy_params(ts)
+    if bias is not None:  # a constant output: every action saturates at the same clip
+        actor = jax.tree.map(lambda x: x, p["actor"])
+        p = {**p, "actor": _set_bias(actor, bias)}
+    return p
+
+
+def _set_bias(tree, bias):
+    """Zero every kernel of the mean head and set its bias (the last Dense with 4 outputs)."""
+
+    def fix(path, x):
+        names = [getattr(k, "key", str(k)) for k in path]
+        if x.shape[-1:] == (4,) and "log_std" not in names[-1]:
+            return jnp.full_like(x, bias) if names[-1] == "bias" else jnp.zeros_like(x)
+        return x
+
+    return jax.tree_util.tree_map_with_path(fix, tree)
+
+
+def test_pool_opponent_draws_follow_probs_and_hold_until_done(env):
+    opp = PoolOpponent(LearnedPolicy("evader", NET, PPO, deterministic=False))
+    pool = Pool.create(member(env, jax.random.PRNGKey(0)), 4)
+    for i in range(3):
+        pool.add(member(env, jax.random.PRNGKey(i)), {"name": f"m{i}"})
+    probs = jnp.array([0.5, 0.3, 0.2, 0.0])
+    b = 20_000
+    obs = jnp.zeros((b, env.num_agents, env.obs_dim))
+    mem = opp.init(jax.random.PRNGKey(1), env, b)
+    act = jax.jit(lambda p, k, m: opp.act(p, env, k, obs, None, m))
+    _, mem = act({"pool": pool.params, "probs": probs}, jax.random.PRNGKey(2), mem)
+    freq = np.bincount(np.asarray(mem["index"]), minlength=4) / b
+    sigma = np.sqrt(np.asarray(probs) * (1 - np.asarray(probs)) / b)
+    assert np.all(np.abs(freq - np.asarray(probs)) <= 4 * sigma + 1e-12)
+    assert freq[3] == 0.0
+    # No episode ended: every arena keeps its member, whatever the new probabilities.
+    _, kept = act(
+        {"pool": pool.params, "probs": jnp.array([0.0, 0.0, 1.0, 0.0])}, jax.random.PRNGKey(3), mem
+    )
+    np.testing.assert_array_equal(kept["index"], mem["index"])
+    done = jnp.arange(b) < b // 2
+    mem2 = opp.reset_done(None, env, done, kept)
+    _, redrawn = act(
+        {"pool": pool.params, "probs": jnp.array([0.0, 0.0, 1.0, 0.0])}, jax.random.PRNGKey(4), mem2
+    )
+    idx = np.asarray(redrawn["index"])
+    assert np.all(idx[: b // 2] == 2)
+    np.testing.assert_array_equal(idx[b // 2 :], np.asarray(mem["index"])[b // 2 :])
+
+
+def test_frozen_opponent_reaches_the_learner_only_through_the_environment(env):
+    """Two opponents whose raw actions differ (+5 vs +50) but clip to the same command leave
+    the learner's update bit-identical; an opponent that flies differently (−5) does not."""
+    opp = PoolOpponent(LearnedPolicy("evader", NET, PPO, deterministic=True))
+    trainer = Trainer(env, "pursuer", opp, NET, PPO, 10)
+    carry = trainer.init(jax.random.PRNGKey(0))
+    cur = Curriculum(*(jnp.float32(x) for x in (np.pi, 0.0, 1.0, 0.05)))
+
+    def learner_after(bias):
+        pool = Pool.create(member(env, jax.random.PRNGKey(5), bias), 2)
+        pool.add(member(env, jax.random.PRNGKey(5), bias), {"name": "m"})
+        params = {"pool": pool.params, "probs": jnp.array([1.0, 0.0])}
+        out, _ = trainer.iteration(carry, cur, params)
+        return jax.tree.leaves(out.train.actor_params)
+
+    a, b, c = learner_after(5.0), learner_after(50.0), learner_after(-5.0)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    assert any(not np.array_equal(x, z) for x, z in zip(a, c))
+
+
+def test_league_config_validation():
+    with pytest.raises(Exception, match="regime"):
+        load_league_config("quick", None, ["regime=chaos"])
+    with pytest.raises(Exception, match="must be even"):
+        load_league_config("quick", None, ["train.ppo.num_envs=31", "train.ppo.minibatches=1"])
+    cfg = load_league_config("paper", "fsp")
+    assert cfg.regime == "fsp" and cfg.train.ppo.num_envs == 2048
+
+
+@pytest.mark.parametrize("regime", [pytest.param("sp", marks=pytest.mark.slow), "pfsp"])
+def test_league_rounds_pools_and_resume(tmp_path, regime):
+    cfg = load_league_config("quick", regime, TINY)
+    ref = LeagueRun.create(cfg, tmp_path / "ref")
+    ref.train()
+    assert ref.done and ref.round == 2
+    for role in ("pursuer", "evader"):
+        assert ref.pools[role].names() == ["iter0", "iter1", "iter2"]
+    assert [r["round"] for r in read_rounds(ref.run_dir)] == [0, 1, 2]
+    cut = LeagueRun.create(cfg, tmp_path / "cut")
+    cut.train(max_iterations=3)  # round 1 ends at iteration 2 (512 frames / 256 per side)
+    back = LeagueRun.resume(tmp_path / "cut")
+    assert back.round == 1 and back.iteration == 3
+    for role in ("pursuer", "evader"):
+        assert back.pools[role].members() == cut.pools[role].members()
+        for x, y in zip(
+            jax.tree.leaves(back.pools[role].params), jax.tree.leaves(cut.pools[role].params)
+        ):
+            np.testing.assert_array_equal(x, y)
+    back.train()
+    for role in ("pursuer", "evader"):
+        for x, y in zip(
+            jax.tree.leaves(back.pools[role].params), jax.tree.leaves(ref.pools[role].params)
+        ):
+            np.testing.assert_array_equal(x, y)
+    if regime == "pfsp":
+        assert back.sides["pursuer"].win_rates.size == 3
+
+
+@pytest.fixture(scope="module")
+def fsp_run(tmp_path_factory):
+    """A finished tiny FSP league (two rounds)."""
+    path = tmp_path_factory.mktemp("fsp") / "run"
+    cfg = load_league_config("quick", "fsp", TINY)
+    LeagueRun.create(cfg, path).train()
+    return cfg, path
+
+
+def test_fsp_draws_uniformly_from_the_archived_pool(fsp_run):
+    cfg, path = fsp_run
+    run = LeagueRun.resume(path)
+    assert run.done and run.pools["evader"].size == 3
+    probs = np.asarray(run.opponent_params("pursuer")["probs"])
+    np.testing.assert_allclose(probs[:3], 1 / 3)
+    assert np.all(probs[3:] == 0)
+    meta = run.pools["pursuer"].members()
+    assert [m["parent"] for m in meta] == ["warmup", "iter0", "iter1"]
+    assert meta[2]["frames"] > meta[1]["frames"] > 0
+
+
+def test_batched_crosseval_matches_pair_by_pair_matches(fsp_run):
+    cfg, path = fsp_run
+    tmp_path = path.parent
+    _, pools = load_pools(path)
+    env = PursuitEvasion(cfg.train.env)
+    batched = payoff_matrix(env, pools, 6, seed=3)
+    (pp, ppool), (ep, epool) = pools["pursuer"], pools["evader"]
+    ps = [(n, pp, ppool.member_params(i)) for i, n in enumerate(ppool.names())]
+    es = [(n, ep, epool.member_params(i)) for i, n in enumerate(epool.names())]
+    es.append(("scripted:flee", resolve("scripted:flee"), None))
+    ps.append(("scripted:pn", resolve("scripted:pn"), None))
+    looped = payoff_of_policies(env, ps, es, 6, seed=3)
+    np.testing.assert_allclose(batched["matrix"], looped["matrix"], atol=1e-6)
+    assert batched["rows"] == looped["rows"] and batched["cols"] == looped["cols"]
+    assert 0.0 <= batched["nash"]["value"] <= 1.0
+    assert main(["crosseval", str(path), "--episodes", "4", "--out", str(tmp_path / "x")]) == 0
+    assert (tmp_path / "x" / "payoff.png").exists() and (tmp_path / "x" / "payoff.csv").exists()
+    assert main(["report", str(path)]) == 0
+    assert "pursuer k vs scripted:flee" in (path / "report.md").read_text()
+
+
+def test_payoff_of_scripted_members_equals_the_scripted_table(env):
+    ps, es = ["scripted:pn", "scripted:tracker"], ["scripted:flee", "scripted:spin"]
+    table = scripted_table(env, 8, seed=1, pursuers=ps, evaders=es)
+    got = payoff_of_policies(
+        env, [(n, resolve(n), None) for n in ps], [(n, resolve(n), None) for n in es], 8, seed=1
+    )
+    want = np.array([[r["in_fov_rate"] for r in table if r["pursuer"] == p] for p in ps])
+    np.testing.assert_allclose(got["matrix"], want, rtol=0, atol=1e-7)
