@@ -24,10 +24,14 @@ class RewardConfig(Validated):
     """k (s/m) of the exponential overspeed cost."""
     speed_cap: float = bounded(10.0, 0.0, 1e6)
     """Largest unweighted overspeed cost per step: a diverging drone pays w·cap, not e^(k·Δv)."""
-    edge_margin: float = bounded(0.5, 0.0, 1.5)
+    edge_margin: float = bounded(0.75, 0.0, 1.5)
     """Distance (m) from walls, floor and ceiling inside which the boundary cost applies."""
-    edge: float = bounded(0.5, 0.0, 100.0)
-    """Weight of the quadratic boundary cost w·Σ((margin − distance)/margin)²."""
+    edge: float = bounded(2.0, 0.0, 100.0)
+    """Weight of the quadratic boundary cost w·Σ((margin − distance)/margin)².
+
+    Strong enough that hugging a wall costs more than the view it buys: at 0.5 / 0.5 m learned
+    pursuers still left the arena in 11 % of evaluation episodes after 64 M frames; at
+    2.0 / 0.75 m in under 1 % after 24 M."""
     close: float = bounded(0.5, 0.0, 100.0)
     """Weight of the quadratic proximity cost below the safety distance."""
     smooth: float = bounded(0.05, 0.0, 100.0)

@@ -105,6 +105,13 @@ def take(x: Array, index: np.ndarray) -> Array:
 class PursuitEvasion:
     """N-vs-M quadrotor pursuit-evasion in a 6 × 6 × 3 m arena (1 vs 1 by default)."""
 
+    def __eq__(self, other: object) -> bool:
+        """Environments with equal configs are interchangeable (jit caches hit across them)."""
+        return type(other) is type(self) and other.cfg == self.cfg
+
+    def __hash__(self) -> int:
+        return hash(self.cfg)
+
     def __init__(self, cfg: EnvConfig | None = None):
         self.cfg = cfg or EnvConfig()
         self.num_pursuers = self.cfg.num_pursuers
