@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-slow lint format bench lock clean
+.PHONY: demo test test-slow lint format bench bench-learn bench-league lock clean
 
 $(STAMP): pyproject.toml requirements.lock
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "AgilePE needs Python >= 3.11 (found " + sys.version.split()[0] + ")")'
@@ -33,7 +33,14 @@ format: $(STAMP)
 bench: $(STAMP)  ## benchmarks (print tables; see benchmarks/)
 	$(PY) benchmarks/sim_throughput.py
 	$(PY) benchmarks/env_throughput.py
+	$(PY) benchmarks/train_throughput.py
 	$(PY) benchmarks/scripted_league.py
+
+bench-learn: $(STAMP)  ## learning from scratch against scripted opponents, 15 min per task
+	$(PY) benchmarks/learn_vs_scripted.py
+
+bench-league: $(STAMP)  ## SP, FSP and PFSP leagues on the quick preset, same frame budget
+	$(PY) benchmarks/league_cpu.py
 
 lock: $(STAMP)  ## re-pin requirements.lock from the current environment
 	$(PY) -m pip freeze --exclude-editable | grep -v '^agilepe' > requirements.lock.new && mv requirements.lock.new requirements.lock
