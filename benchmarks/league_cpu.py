@@ -30,7 +30,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--rounds", type=int, default=4)
     p.add_argument("--round-frames", type=int, default=2_000_000, help="per role per round")
-    p.add_argument("--warmup-frames", type=int, default=4_000_000, help="per role")
+    p.add_argument("--warmup-frames", type=int, default=10_000_000, help="per role")
     p.add_argument("--episodes", type=int, default=64, help="cross-evaluation episodes per pair")
     p.add_argument("--regimes", nargs="+", default=list(REGIMES), choices=REGIMES)
     p.add_argument("--out", default="runs/league_cpu")

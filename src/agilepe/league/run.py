@@ -276,11 +276,12 @@ class LeagueRun:
         row = {f"{role}/{k}": v for k, v in metrics.items()}
         row[f"{role}/round"] = self.round + 1
         row[f"{role}/frames"] = side.frames
-        row[f"{role}/episode_outcome"] = float(result.mean()) if result.size else float("nan")
+        if result.size:  # omitted when no episode ended (never a NaN in the logs)
+            row[f"{role}/episode_outcome"] = float(result.mean())
         if self.cfg.regime != "sp":
             x, _ = side.win_rates.estimate()
             row[f"{role}/pool_size"] = self.pools["evader" if role == "pursuer" else "pursuer"].size
-            row[f"{role}/mean_win_rate"] = float(np.mean(x)) if x.size else float("nan")
+            row[f"{role}/mean_win_rate"] = float(np.mean(x))
         return row
 
     def round_over(self) -> bool:

@@ -15,9 +15,9 @@ ppo:
 curriculum:
   mode: schedule
   anneal_frames: 4000000
-convergence:
-  window: 20
-  min_iterations: 40
+convergence:              # a noisy metric "plateaus" early: demand enough full-curriculum iterations
+  window: 30
+  min_iterations: 150
 refine:
   frames: 2000000
   smooth_weight: 0.3

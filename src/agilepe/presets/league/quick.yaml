@@ -6,8 +6,11 @@ plateau_min_iterations: 40
 eval_episodes: 128
 checkpoint_every: 50
 train:
-  frames: 4000000          # warm-up budget per role
+  frames: 10000000         # warm-up budget per role
   curriculum:
-    anneal_frames: 2000000
+    anneal_frames: 4000000
+  convergence:             # the warm-up stops at a plateau, but not before it has learned
+    window: 30
+    min_iterations: 150
 league:
   pool_capacity: 16
