@@ -11,3 +11,19 @@ def nominal_cfg() -> SimConfig:
     return SimConfig(
         actuator=ActuatorConfig(enabled=False), randomization=RandomizationConfig(enabled=False)
     )
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """Drop JAX's compiled programs after each test module.
+
+    The suite compiles thousands of XLA programs in one process; kept alive, their memory
+    mappings approach the kernel's vm.max_map_count (65530) and a late compile crashes.
+    """
+    yield
+    import gc
+
+    import jax
+
+    jax.clear_caches()
+    gc.collect()
