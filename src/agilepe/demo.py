@@ -23,6 +23,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     """Train (or continue), evaluate beside the scripted pursuers, write a replay."""
     from agilepe.control.registry import names, resolve
     from agilepe.env import PursuitEvasion
+    from agilepe.eval.commands import write_replay
     from agilepe.eval.match import play
     from agilepe.eval.table import summarize
     from agilepe.rl.commands import run_with_progress
@@ -59,22 +60,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         r = play(env, policy, opponent, key, args.episodes, pursuer_params=pp, env_params=params)
         rows.append({"pursuer": name, **summarize(r, env.cfg.sim.control_dt)})
     replay = out / "replay.png"
-    from agilepe.viz.replay import plot_replay
-
     r = play(env, learned, opponent, key, 3, pursuer_params=p_params, env_params=params, record=3)
-    t = r["trajectory"]
-    plot_replay(
-        replay,
-        t["pos"],
-        t["vel"],
-        t["quat"],
-        env.num_pursuers,
-        arena=env.cfg.arena,
-        obstacles=t["obstacles"],
-        lengths=t["lengths"],
-        fov_half_angle_deg=env.cfg.fov_half_angle,
-        titles=[f"episode {i}: in-FOV {r['in_fov_rate'][i]:.2f}" for i in range(3)],
-    )
+    write_replay(replay, env, r)
     if args.json:
         print(json.dumps({"run": str(out), "evader": cfg.evader_opponent, "rows": rows}))
         return 0

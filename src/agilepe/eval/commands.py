@@ -129,10 +129,34 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def write_replay(path: str | Path, env: PursuitEvasion, result: dict) -> Path:
+    """PNG of the trajectories a `play(..., record=k)` result holds, one row per episode."""
+    from agilepe.viz.replay import plot_replay
+
+    titles = []
+    for i in range(len(result["trajectory"]["lengths"])):
+        r = result
+        end = "captured" if r["capture"][i] else "out of bounds" if r["out_of_bounds"][i] else ""
+        secs = r["length"][i] * env.cfg.sim.control_dt
+        titles.append(f"episode {i}: in-FOV {r['in_fov_rate'][i]:.2f}, {secs:.1f} s {end}".strip())
+    t = result["trajectory"]
+    return plot_replay(
+        path,
+        t["pos"],
+        t["vel"],
+        t["quat"],
+        env.num_pursuers,
+        arena=env.cfg.arena,
+        obstacles=t["obstacles"],
+        lengths=t["lengths"],
+        fov_half_angle_deg=env.cfg.fov_half_angle,
+        titles=titles,
+    )
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     """Play a few episodes and draw them (top and side views) into a PNG."""
     from agilepe.eval.match import play
-    from agilepe.viz.replay import plot_replay
 
     if not 1 <= args.episodes <= 16:
         raise ConfigError(f"--episodes = {args.episodes} must be in [1, 16] (one row each)")
@@ -151,24 +175,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         env_params=params,
         record=args.episodes,
     )
-    titles = []
-    for i in range(args.episodes):
-        end = "captured" if r["capture"][i] else "out of bounds" if r["out_of_bounds"][i] else ""
-        secs = r["length"][i] * env.cfg.sim.control_dt
-        titles.append(f"episode {i}: in-FOV {r['in_fov_rate'][i]:.2f}, {secs:.1f} s {end}".strip())
-    t = r["trajectory"]
-    path = plot_replay(
-        args.out,
-        t["pos"],
-        t["vel"],
-        t["quat"],
-        env.num_pursuers,
-        arena=env.cfg.arena,
-        obstacles=t["obstacles"],
-        lengths=t["lengths"],
-        fov_half_angle_deg=env.cfg.fov_half_angle,
-        titles=titles,
-    )
+    path = write_replay(args.out, env, r)
     print(f"{args.pursuer} (red) vs {args.evader} (blue): {args.episodes} episodes → {path}")
     return 0
 

@@ -21,8 +21,6 @@ from jax import Array
 
 from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion
 from agilepe.league.pool import gather
-from agilepe.rl import normalize as N
-from agilepe.rl.networks import actor_dist, gaussian_sample
 from agilepe.rl.policy import LearnedPolicy, action_offset
 
 
@@ -76,13 +74,5 @@ class PoolOpponent:
         member = gather(params["pool"], index)
         team = env.team(self.role)
         o = obs[:, team.start : team.stop]
-        cfg = self.policy
-
-        def one(p: dict, x: Array, k: Array) -> Array:
-            if cfg.ppo.normalize_observations:
-                x = N.normalize(p["obs_stats"], x, cfg.ppo.obs_clip)
-            mean, log_std = actor_dist(p["actor"], x, cfg.net)
-            return mean if cfg.deterministic else gaussian_sample(k, mean, log_std)
-
-        a = jax.vmap(one)(member, o, jax.random.split(k_act, b))
+        a = jax.vmap(self.policy.forward)(member, o, jax.random.split(k_act, b))
         return a + action_offset(env), {"index": index, "fresh": jnp.zeros((b,), bool)}

@@ -52,9 +52,8 @@ from agilepe.rl import checkpoint as C
 from agilepe.rl.checkpoint import atomic_write
 from agilepe.rl.config_train import TrainConfig
 from agilepe.rl.curriculum import Plateau
-from agilepe.rl.normalize import RunningStats
-from agilepe.rl.policy import LearnedPolicy, policy_params
-from agilepe.rl.run import TrainRun
+from agilepe.rl.policy import LearnedPolicy, params_from_state, policy_params
+from agilepe.rl.run import TrainRun, curriculum_end
 from agilepe.rl.runlog import RunLogger
 from agilepe.rl.train import Curriculum as Values
 from agilepe.rl.train import Trainer
@@ -241,13 +240,13 @@ class LeagueRun:
     def values(self) -> Values:
         """League iterations run at the curriculum's end: nominal FOV, full randomization."""
         t, f32 = self.cfg.train, np.float32
-        c = t.curriculum
+        end = curriculum_end(t)
         return Values(
-            obs_half_angle=f32(math.radians(t.env.fov_half_angle)),
-            randomization=f32(c.randomization_end if c.enabled else 1.0),
+            obs_half_angle=f32(end["obs_half_angle"]),
+            randomization=f32(end["randomization"]),
             opponent_speed=f32(1.0),
             smooth_weight=f32(t.env.reward.smooth),
-            spawn_scale=f32(c.spawn_separation_end if c.enabled else 1.0),
+            spawn_scale=f32(end["spawn_scale"]),
         )
 
     def step(self, role: str) -> dict:
@@ -435,10 +434,7 @@ def load_pools(run_dir: str | Path) -> tuple[SelfPlayConfig, dict[str, tuple[Lea
     out = {}
     for role in ROLES:
         raw = tree["pools"][role]
-        params = {
-            "actor": jax.tree.map(jnp.asarray, raw["actor"]),
-            "obs_stats": RunningStats(**{k: jnp.asarray(v) for k, v in raw["obs_stats"].items()}),
-        }
+        params = params_from_state(raw["actor"], raw["obs_stats"])
         pool = Pool.restore(params, meta["pools"][role], cap)
         t = cfg.train
         out[role] = (LearnedPolicy(role, t.net, t.ppo, deterministic=True, label=role), pool)

@@ -122,7 +122,11 @@ class Curriculum:
 
     def values(self) -> dict[str, float]:
         """Runtime values at the current progress: obs_half_angle in radians, the rest scales."""
-        cfg, p = self.cfg, self.progress
+        return self.values_at(self.progress)
+
+    def values_at(self, p: float) -> dict[str, float]:
+        """Runtime values at progress `p` ∈ [0, 1]."""
+        cfg = self.cfg
         fov_deg = _lerp(cfg.fov_start_deg, self.nominal_fov_deg, p)
         return {
             "obs_half_angle": math.radians(fov_deg),

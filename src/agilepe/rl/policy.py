@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import jax
 import jax.numpy as jnp
 from jax import Array
 
@@ -31,6 +32,12 @@ def action_offset(env: PursuitEvasion) -> Array:
 def policy_params(ts) -> dict:
     """The part of a TrainState a policy needs to act: actor weights and observation stats."""
     return {"actor": ts.actor_params, "obs_stats": ts.obs_stats}
+
+
+def params_from_state(actor: dict, obs_stats: dict) -> dict:
+    """Policy params from a checkpoint's raw state dicts (as `checkpoint.load` returns them)."""
+    stats = N.RunningStats(**{k: jnp.asarray(v) for k, v in obs_stats.items()})
+    return {"actor": jax.tree.map(jnp.asarray, actor), "obs_stats": stats}
 
 
 @dataclass(frozen=True)
@@ -64,9 +71,12 @@ class LearnedPolicy:
     ) -> tuple[Array, Array]:
         """Actions (B, team, 4) from raw observations (B, A, D)."""
         team = env.team(self.role)
-        o = obs[:, team.start : team.stop]
-        if self.ppo.normalize_observations:
-            o = N.normalize(params["obs_stats"], o, self.ppo.obs_clip)
-        mean, log_std = actor_dist(params["actor"], o, self.net)
-        a = mean if self.deterministic else gaussian_sample(key, mean, log_std)
+        a = self.forward(params, obs[:, team.start : team.stop], key)
         return a + action_offset(env), memory
+
+    def forward(self, params: dict, obs: Array, key: Array) -> Array:
+        """Network output (mean or sample, before the hover offset) for raw observations."""
+        if self.ppo.normalize_observations:
+            obs = N.normalize(params["obs_stats"], obs, self.ppo.obs_clip)
+        mean, log_std = actor_dist(params["actor"], obs, self.net)
+        return mean if self.deterministic else gaussian_sample(key, mean, log_std)

@@ -25,7 +25,6 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from agilepe.config import ConfigError, dump_yaml, from_dict, to_dict
@@ -33,8 +32,7 @@ from agilepe.env import PursuitEvasion
 from agilepe.rl import checkpoint as C
 from agilepe.rl.config_train import TrainConfig
 from agilepe.rl.curriculum import Curriculum, Plateau
-from agilepe.rl.normalize import RunningStats
-from agilepe.rl.policy import LearnedPolicy
+from agilepe.rl.policy import LearnedPolicy, params_from_state
 from agilepe.rl.runlog import RunLogger
 from agilepe.rl.train import Curriculum as Values
 from agilepe.rl.train import Trainer
@@ -57,8 +55,7 @@ def load_learned(run_dir: str | Path, role: str, deterministic: bool = True):
         have = ", ".join(sorted(tree)) or "none"
         raise ConfigError(f"{run_dir} holds no {role} (its learning roles: {have})")
     ts = tree[role]["train"]
-    stats = RunningStats(**{k: jnp.asarray(v) for k, v in ts["obs_stats"].items()})
-    params = {"actor": jax.tree.map(jnp.asarray, ts["actor_params"]), "obs_stats": stats}
+    params = params_from_state(ts["actor_params"], ts["obs_stats"])
     policy = LearnedPolicy(role, cfg.net, cfg.ppo, deterministic, label=str(run_dir))
     return policy, params, cfg
 
@@ -71,6 +68,11 @@ def config_of(meta: dict, where: Any) -> TrainConfig:
         return from_dict(TrainConfig, meta["config"])
     except ConfigError as e:
         raise C.CheckpointError(f"{where}: its stored config is not valid here: {e}") from None
+
+
+def curriculum_end(cfg: TrainConfig) -> dict[str, float]:
+    """Curriculum values once it has finished (progress 1): what stage two and the league use."""
+    return Curriculum(cfg.curriculum, cfg.env.fov_half_angle).values_at(1.0)
 
 
 def make_opponent(spec: str, role: str):
@@ -211,13 +213,7 @@ class TrainRun:
         if ln.stage == 1:
             v = ln.curriculum.values()
         else:  # the curriculum's end, under the refinement's noise, with a smoothness ramp
-            c = cfg.curriculum
-            v = {
-                "obs_half_angle": math.radians(cfg.env.fov_half_angle),
-                "randomization": cfg.refine.randomization,
-                "opponent_speed": c.opponent_speed_end if c.enabled else 1.0,
-                "spawn_scale": c.spawn_separation_end if c.enabled else 1.0,
-            }
+            v = {**curriculum_end(cfg), "randomization": cfg.refine.randomization}
             r = cfg.refine
             t = min(ln.stage_frames / max(r.ramp_fraction * r.frames, 1.0), 1.0)
             smooth += t * (r.smooth_weight - smooth)
