@@ -128,7 +128,10 @@ def test_league_config_validation():
 
 @pytest.mark.parametrize("regime", [pytest.param("sp", marks=pytest.mark.slow), "pfsp"])
 def test_league_rounds_pools_and_resume(tmp_path, regime):
-    cfg = load_league_config("quick", regime, TINY)
+    # SP's joint rollout runs on every arena: 512 frames per role and iteration, twice a split
+    # regime's, so its rounds get twice the frames to keep the same iteration layout.
+    sets = TINY + (["round_frames=1024"] if regime == "sp" else [])
+    cfg = load_league_config("quick", regime, sets)
     ref = LeagueRun.create(cfg, tmp_path / "ref")
     ref.train()
     assert ref.done and ref.round == 2
@@ -136,7 +139,7 @@ def test_league_rounds_pools_and_resume(tmp_path, regime):
         assert ref.pools[role].names() == ["iter0", "iter1", "iter2"]
     assert [r["round"] for r in read_rounds(ref.run_dir)] == [0, 1, 2]
     cut = LeagueRun.create(cfg, tmp_path / "cut")
-    cut.train(max_iterations=3)  # round 1 ends at iteration 2 (512 frames / 256 per side)
+    cut.train(max_iterations=3)  # round 1 ends at iteration 2 (2 iterations of round frames)
     back = LeagueRun.resume(tmp_path / "cut")
     assert back.round == 1 and back.iteration == 3
     for role in ("pursuer", "evader"):

@@ -6,9 +6,11 @@
 1. Warm-up: a `TrainRun` with `role: both` in `NAME/warmup` (the roles alternate iterations
    against the scripted opponents, under the online curriculum, until each plateaus or spends
    its budget). Its final policies become member "iter0" of each pool.
-2. Rounds, at the curriculum's end (nominal FOV, full randomization). The arenas are split in
-   halves: one trains the pursuer, the other the evader. Opponents per regime:
-   - sp:   the other role's *current* policy, refreshed every iteration (both update);
+2. Rounds, at the curriculum's end (nominal FOV, full randomization).
+   - sp:   one shared rollout in every arena, the current pursuer against the current evader,
+           and both update from it each iteration (`rl.joint.JointTrainer`).
+   For FSP and PFSP the arenas are split in halves: one trains the pursuer, the other the
+   evader, each against frozen members of the other role's pool:
    - fsp:  members of the other role's pool, uniformly (the current policy is not a member);
    - pfsp: members drawn in proportion to f(x) of the learner's running win rate x against
            each (`LeagueConfig.priority`), updated from every finished episode.
@@ -19,7 +21,8 @@
    opponent of the other role (`rounds.jsonl`, the paper's per-iteration table).
 
 A frozen opponent's samples never enter a learner's batch: each learner's `Trainer` batches
-its own role's agents only.
+its own role's agents only. Frames are counted per role (the samples in that role's batches):
+one SP frame feeds both learners, so at equal frames per role SP simulates half as much.
 """
 
 from __future__ import annotations
@@ -52,6 +55,7 @@ from agilepe.rl import checkpoint as C
 from agilepe.rl.checkpoint import atomic_write
 from agilepe.rl.config_train import TrainConfig
 from agilepe.rl.curriculum import Plateau
+from agilepe.rl.joint import JointTrainer
 from agilepe.rl.policy import LearnedPolicy, params_from_state, policy_params
 from agilepe.rl.run import TrainRun, curriculum_end
 from agilepe.rl.runlog import RunLogger
@@ -110,8 +114,10 @@ class Side:
     """One learning role in the league."""
 
     role: str
-    trainer: Trainer
+    trainer: Trainer | None
+    """Its own trainer on half the arenas (FSP, PFSP); None under SP's joint trainer."""
     carry: Any
+    """Its trainer's carry; None under SP (the joint carry holds both train states)."""
     win_rates: WinRates
     plateau: Plateau
     frames: int = 0
@@ -129,6 +135,8 @@ class LeagueRun:
         self.iteration = 0
         self.sides: dict[str, Side] = {}
         self.pools: dict[str, Pool] = {}
+        self.joint: JointTrainer | None = None
+        self.joint_carry: Any = None
 
     # ----- construction --------------------------------------------------------------------
 
@@ -160,30 +168,36 @@ class LeagueRun:
         return LearnedPolicy(role, t.net, t.ppo, deterministic=False, label=role)
 
     def _build(self, warm_trains: dict) -> None:
-        """Trainers on half the arenas each, warm-started from the warm-up's train states."""
+        """Trainers warm-started from the warm-up's train states: SP's joint trainer on every
+        arena, or one trainer per role on half the arenas each."""
         t = self.cfg.train
-        half = replace(t.ppo, num_envs=t.ppo.num_envs // 2)
-        iters = math.ceil(self.cfg.round_frames / (half.num_envs * half.num_steps))
         key = jax.random.PRNGKey(t.seed + 1)
+        ppo_cfg = t.ppo if self.cfg.regime == "sp" else replace(t.ppo, num_envs=t.ppo.num_envs // 2)
+        iters = math.ceil(self.cfg.round_frames / (ppo_cfg.num_envs * ppo_cfg.num_steps))
+        if self.cfg.regime == "sp":
+            self.joint = JointTrainer(self.env, t.net, ppo_cfg, iters * self.cfg.rounds)
+            self.joint_carry = self.joint.init(key, warm_trains)
         for i, role in enumerate(ROLES):
-            other = "evader" if role == "pursuer" else "pursuer"
-            trainer = Trainer(
-                self.env,
-                role,
-                PoolOpponent(self._policy(other)),
-                t.net,
-                half,
-                iters * self.cfg.rounds,
-            )
-            carry = trainer.init(jax.random.fold_in(key, i))
-            carry = carry.replace(train=warm_trains[role])
+            trainer = carry = None
+            if self.joint is None:
+                other = "evader" if role == "pursuer" else "pursuer"
+                opponent = PoolOpponent(self._policy(other))
+                trainer = Trainer(self.env, role, opponent, t.net, ppo_cfg, iters * self.cfg.rounds)
+                carry = trainer.init(jax.random.fold_in(key, i))
+                carry = carry.replace(train=warm_trains[role])
             p = Plateau(
                 self.cfg.plateau_window, self.cfg.plateau_tolerance, self.cfg.plateau_min_iterations
             )
             self.sides[role] = Side(role, trainer, carry, WinRates(self.cfg.league, role), p)
         cap = self.cfg.league.pool_capacity
         for role in ROLES:
-            self.pools[role] = Pool.create(policy_params(self.sides[role].carry.train), cap)
+            self.pools[role] = Pool.create(policy_params(self.train_state(role)), cap)
+
+    def train_state(self, role: str):
+        """The current TrainState of `role`'s learner."""
+        if self.joint is not None:
+            return self.joint_carry.trains[role]
+        return self.sides[role].carry.train
 
     def _warmup(self, on_iteration=None) -> None:
         """Run (or finish) the warm-up, then seed both pools with its policies."""
@@ -204,13 +218,10 @@ class LeagueRun:
     # ----- matchmaking -----------------------------------------------------------------------
 
     def opponent_params(self, role: str) -> dict:
-        """The stacked opponents and draw probabilities a learner of `role` faces now."""
+        """The stacked pool members and draw probabilities a learner of `role` faces now
+        (FSP, PFSP; under SP the opponent is the other learner, in the same rollout)."""
         other = "evader" if role == "pursuer" else "pursuer"
         pool = self.pools[other]
-        if self.cfg.regime == "sp":
-            current = policy_params(self.sides[other].carry.train)
-            stacked = jax.tree.map(lambda x: jnp.asarray(x)[None], current)
-            return {"pool": stacked, "probs": jnp.ones((1,), jnp.float32)}
         probs = np.zeros(pool.capacity)
         if self.cfg.regime == "fsp":
             probs[: pool.size] = 1.0 / pool.size
@@ -232,7 +243,7 @@ class LeagueRun:
             "curriculum": {"progress": 1.0, "phase": "league", "regime": self.cfg.regime},
             "parent": parent,
         }
-        pool.add(policy_params(side.carry.train), meta)
+        pool.add(policy_params(self.train_state(role)), meta)
         other.win_rates.add_member()
 
     # ----- the loop --------------------------------------------------------------------------
@@ -249,24 +260,39 @@ class LeagueRun:
             spawn_scale=f32(end["spawn_scale"]),
         )
 
-    def step(self, role: str) -> dict:
-        """One iteration of one side against its current opponents; returns the logged row."""
+    def step(self) -> dict:
+        """One iteration of both learners; returns the logged row."""
+        if self.joint is not None:
+            self.joint_carry, metrics = self.joint.iteration(self.joint_carry, self.values())
+            metrics = jax.device_get(metrics)
+            row = {}
+            for role in ROLES:
+                row.update(self._record(role, metrics[role], self.joint.ppo))
+            return row
+        row = {}
+        for role in ROLES:
+            side = self.sides[role]
+            side.carry, metrics = side.trainer.iteration(
+                side.carry, self.values(), self.opponent_params(role)
+            )
+            row.update(self._record(role, jax.device_get(metrics), side.trainer.ppo))
+        return row
+
+    def _record(self, role: str, metrics: dict, ppo_cfg) -> dict:
+        """Fold one iteration's metrics into the side's counters, win rates and plateau."""
         side = self.sides[role]
-        carry, metrics = side.trainer.iteration(
-            side.carry, self.values(), self.opponent_params(role)
-        )
-        metrics = jax.device_get(metrics)
         if not all(np.isfinite(metrics[k]) for k in ("policy_loss", "value_loss")):
             raise FloatingPointError(f"{role} diverged in round {self.round + 1}")
-        side.carry = carry
-        detail = metrics.pop("episodes_detail")
-        done = np.asarray(detail["done"], bool)
-        rates = np.clip(np.asarray(detail["in_fov_rate"])[done], 0.0, 1.0)
-        opp = np.asarray(detail["opponent"])[done].astype(np.int64)
-        result = outcome(rates, self.cfg.league, role)
-        if self.cfg.regime != "sp" and rates.size:
-            side.win_rates.update(opp, result)
-        n = side.trainer.ppo.num_envs * side.trainer.ppo.num_steps
+        result = np.zeros((0,))  # SP keeps no win rates: its opponent is the other learner
+        if "episodes_detail" in metrics:
+            detail = metrics.pop("episodes_detail")
+            done = np.asarray(detail["done"], bool)
+            rates = np.clip(np.asarray(detail["in_fov_rate"])[done], 0.0, 1.0)
+            opp = np.asarray(detail["opponent"])[done].astype(np.int64)
+            result = outcome(rates, self.cfg.league, role)
+            if rates.size:
+                side.win_rates.update(opp, result)
+        n = ppo_cfg.num_envs * ppo_cfg.num_steps
         side.frames += n
         side.round_frames += n
         # The per-step outcome proxy is always available; episodes finish only now and then.
@@ -301,9 +327,7 @@ class LeagueRun:
         count = 0
         with RunLogger(self.run_dir, self.iteration, self.cfg.train.tensorboard) as log:
             while not self.done and (max_iterations is None or count < max_iterations):
-                row = {}
-                for role in ROLES:
-                    row.update(self.step(role))
+                row = self.step()
                 self.iteration += 1
                 count += 1
                 log.log(self.iteration, row)
@@ -336,7 +360,7 @@ class LeagueRun:
         row: dict = {"round": r, "name": f"iter{r}", "iteration": self.iteration}
         for role in ROLES:
             policy = replace(self._policy(role), deterministic=True)
-            mine = policy_params(self.sides[role].carry.train)
+            mine = policy_params(self.train_state(role))
             spec = t.evader_opponent if role == "pursuer" else t.pursuer_opponent
             scripted = resolve(spec)
             if role == "pursuer":
@@ -368,10 +392,7 @@ class LeagueRun:
 
     def save(self, name: str, keep: int | None = None) -> Path:
         """Both sides' carries, both pools, win rates, plateaus and progress."""
-        tree = {
-            **{role: s.carry for role, s in self.sides.items()},
-            "pools": {role: p.params for role, p in self.pools.items()},
-        }
+        tree = {**self._carries(), "pools": {role: p.params for role, p in self.pools.items()}}
         meta = {
             "format": FORMAT,
             "kind": "league",
@@ -391,6 +412,12 @@ class LeagueRun:
         }
         return C.save(self.run_dir, name, tree, meta, keep=keep)
 
+    def _carries(self) -> dict:
+        """What continues from one iteration to the next: the joint carry, or one per side."""
+        if self.joint is not None:
+            return {"joint": self.joint_carry}
+        return {role: s.carry for role, s in self.sides.items()}
+
     def _restore(self) -> None:
         _, meta = C.load(self.run_dir)
         if meta.get("kind") != "league" or meta.get("format") != FORMAT:
@@ -401,14 +428,14 @@ class LeagueRun:
         warm = TrainRun.resume(self.run_dir / "warmup")
         self._build({ln.role: ln.carry.train for ln in warm.learners})
         cap = self.cfg.league.pool_capacity
-        like = {
-            **{role: s.carry for role, s in self.sides.items()},
-            "pools": {role: p.params for role, p in self.pools.items()},
-        }
+        like = {**self._carries(), "pools": {role: p.params for role, p in self.pools.items()}}
         tree, meta = C.load(self.run_dir, like=like)
+        if self.joint is not None:
+            self.joint_carry = tree["joint"]
         for role, s in self.sides.items():
             m = meta["sides"][role]
-            s.carry = tree[role]
+            if self.joint is None:
+                s.carry = tree[role]
             s.frames, s.round_frames = m["frames"], m["round_frames"]
             s.win_rates = WinRates.from_state_dict(m["win_rates"], self.cfg.league)
             s.plateau = Plateau.from_state_dict(m["plateau"])

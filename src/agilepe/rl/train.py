@@ -81,23 +81,13 @@ class Trainer:
     def iteration(self, carry: Carry, cur: Curriculum, opp_params=None) -> tuple[Carry, dict]:
         """Collect num_steps × num_envs steps, then one PPO update."""
         env = self.env
-        lo, hi = env.team(self.role).start, env.team(self.role).stop
         ts = carry.train
-        w = carry.env_state.params.reward.replace(smooth=cur.smooth_weight)
-        params = carry.env_state.params.replace(
-            obs_half_angle=jnp.broadcast_to(cur.obs_half_angle, (self.ppo.num_envs,)),
-            randomization=jnp.broadcast_to(cur.randomization, (self.ppo.num_envs,)),
-            reward=jax.tree.map(lambda x: jnp.broadcast_to(x, (self.ppo.num_envs,)), w),
-            spawn_scale=jnp.broadcast_to(cur.spawn_scale, (self.ppo.num_envs,)),
-        )
-        state = carry.env_state.replace(params=params)
+        state = apply_curriculum(carry.env_state, cur, self.ppo.num_envs)
 
         def step(c, key):
             obs_t, state, memory = c
             k_a, k_o, k_r, k_m = jax.random.split(key, 4)
-            critic_in = jax.vmap(env.global_state)(state)[:, lo:hi]
-            action, logp = ppo.act(ts, k_a, obs_t[:, lo:hi], self.net, self.ppo)
-            v_batch, v_raw = ppo.predict_values(ts, critic_in, self.net, self.ppo)
+            action, sample = policy_step(env, self.role, ts, self.net, self.ppo, k_a, obs_t, state)
             a_opp, memory = self.opponent.act(
                 opp_params, env, k_o, obs_t, state, memory, cur.opponent_speed
             )
@@ -107,40 +97,14 @@ class Trainer:
             else:
                 actions = jnp.concatenate([a_opp, mine], axis=1)
             stepped, reward, done, info = jax.vmap(env.advance)(state, actions)
-            # The value of the true next state, before a finished arena is reset: the bootstrap
-            # of a time-out (a termination is not bootstrapped; GAE masks it).
-            final_in = jax.vmap(env.global_state)(stepped)[:, lo:hi]
-            _, v_next = ppo.predict_values(ts, final_in, self.net, self.ppo)
+            sample = close_sample(env, self.role, ts, self.net, self.ppo, sample, stepped)
+            sample.update(transition(env, self.role, reward, done, info))
             state = reset_finished(env, k_r, stepped, done)
             # Which pool member each arena faced (a PoolOpponent's memory), for win rates.
             opp_index = memory["index"] if isinstance(memory, dict) and "index" in memory else None
             memory = self.opponent.reset_done(k_m, env, done, memory)
             obs = jax.vmap(env.observe)(state)
-            k = hi - lo
-            sample = {
-                "obs": obs_t[:, lo:hi],
-                "critic_in": critic_in,
-                "actions": action,
-                "logp": logp,
-                "values": v_batch,
-                "values_raw": v_raw,
-                "bootstrap": v_next,
-                "reward": reward[:, lo:hi],
-                "terminated": jnp.repeat(info["terminated"][:, None], k, 1),
-                "done": jnp.repeat(done[:, None], k, 1),
-            }
-            ep = info["episode"]
-            stats = {
-                "done": done,
-                "in_fov_rate": ep["in_fov_rate"],
-                "capture": ep["capture"],
-                "out_of_bounds": ep["out_of_bounds"],
-                "mean_distance": ep["mean_distance"],
-                "smoothness": ep["smoothness"],
-                "length": ep["length"],
-                **{f"reward/{n}": v[:, lo:hi].mean(-1) for n, v in info["reward_terms"].items()},
-                "step_in_fov": info["in_fov"].any(-1),
-            }
+            stats = step_stats(env, self.role, done, info)
             if opp_index is not None:
                 stats["opponent"] = opp_index
             return (obs, state, memory), (sample, stats)
@@ -150,27 +114,7 @@ class Trainer:
         (obs, state, memory), (traj, stats) = jax.lax.scan(
             step, (carry.obs, state, carry.opp_memory), keys
         )
-        adv, ret = gae(
-            traj["reward"],
-            traj["values_raw"],
-            traj["bootstrap"],
-            traj["terminated"],
-            traj["done"],
-            self.ppo.gamma,
-            self.ppo.gae_lambda,
-        )
-        flat = lambda x: x.reshape(-1, *x.shape[3:])
-        batch = ppo.Batch(
-            obs=flat(traj["obs"]),
-            critic_in=flat(traj["critic_in"]),
-            actions=flat(traj["actions"]),
-            logp=flat(traj["logp"]),
-            values=flat(traj["values"]),
-            advantages=flat(adv),
-            returns=flat(ret),
-        )
-        ts, losses = ppo.update(ts, batch, k_upd, self.net, self.ppo)
-        metrics = {**losses, **_episode_metrics(stats), "reward/total": jnp.mean(traj["reward"])}
+        ts, metrics = learn(ts, traj, stats, k_upd, self.net, self.ppo)
         if "opponent" in stats:  # per-episode results (T, B) for the league's win rates
             metrics["episodes_detail"] = {
                 "done": stats["done"],
@@ -178,6 +122,126 @@ class Trainer:
                 "opponent": stats["opponent"],
             }
         return Carry(ts, state, obs, memory, key), metrics
+
+
+# ----- the pieces of an iteration (shared with the two-learner `rl.joint.JointTrainer`) -----
+
+
+def apply_curriculum(state: EnvState, cur: Curriculum, num_envs: int) -> EnvState:
+    """The arenas' runtime params for this iteration (they apply to episodes that start now)."""
+    w = state.params.reward.replace(smooth=cur.smooth_weight)
+    full = lambda x: jnp.broadcast_to(x, (num_envs,))
+    params = state.params.replace(
+        obs_half_angle=full(cur.obs_half_angle),
+        randomization=full(cur.randomization),
+        reward=jax.tree.map(full, w),
+        spawn_scale=full(cur.spawn_scale),
+    )
+    return state.replace(params=params)
+
+
+def policy_step(
+    env: PursuitEvasion,
+    role: str,
+    ts: ppo.TrainState,
+    net: NetworkConfig,
+    cfg: PPOConfig,
+    key: Array,
+    obs: Array,
+    state: EnvState,
+) -> tuple[Array, dict]:
+    """A learner's sampled action (B, team, 4) and the sample fields known before the step."""
+    team = env.team(role)
+    critic_in = jax.vmap(env.global_state)(state)[:, team.start : team.stop]
+    action, logp = ppo.act(ts, key, obs[:, team.start : team.stop], net, cfg)
+    v_batch, v_raw = ppo.predict_values(ts, critic_in, net, cfg)
+    sample = {
+        "obs": obs[:, team.start : team.stop],
+        "critic_in": critic_in,
+        "actions": action,
+        "logp": logp,
+        "values": v_batch,
+        "values_raw": v_raw,
+    }
+    return action, sample
+
+
+def close_sample(
+    env: PursuitEvasion,
+    role: str,
+    ts: ppo.TrainState,
+    net: NetworkConfig,
+    cfg: PPOConfig,
+    sample: dict,
+    stepped: EnvState,
+) -> dict:
+    """Add the bootstrap value of the true next state (before a finished arena is reset).
+
+    It bootstraps a time-out; a termination is not bootstrapped (GAE masks it).
+    """
+    team = env.team(role)
+    final_in = jax.vmap(env.global_state)(stepped)[:, team.start : team.stop]
+    _, v_next = ppo.predict_values(ts, final_in, net, cfg)
+    return {**sample, "bootstrap": v_next}
+
+
+def transition(env: PursuitEvasion, role: str, reward: Array, done: Array, info: dict) -> dict:
+    """A role's rewards and end flags of one batched step, per agent (B, team)."""
+    team = env.team(role)
+    k = team.stop - team.start
+    return {
+        "reward": reward[:, team.start : team.stop],
+        "terminated": jnp.repeat(info["terminated"][:, None], k, 1),
+        "done": jnp.repeat(done[:, None], k, 1),
+    }
+
+
+def step_stats(env: PursuitEvasion, role: str, done: Array, info: dict) -> dict:
+    """Per-arena logging fields of one step: episode results and the role's reward terms."""
+    team = env.team(role)
+    ep = info["episode"]
+    return {
+        "done": done,
+        "in_fov_rate": ep["in_fov_rate"],
+        "capture": ep["capture"],
+        "out_of_bounds": ep["out_of_bounds"],
+        "mean_distance": ep["mean_distance"],
+        "smoothness": ep["smoothness"],
+        "length": ep["length"],
+        **{
+            f"reward/{n}": v[:, team.start : team.stop].mean(-1)
+            for n, v in info["reward_terms"].items()
+        },
+        "step_in_fov": info["in_fov"].any(-1),
+    }
+
+
+def learn(
+    ts: ppo.TrainState, traj: dict, stats: dict, key: Array, net: NetworkConfig, cfg: PPOConfig
+) -> tuple[ppo.TrainState, dict]:
+    """GAE over a (T, B, team) trajectory, one PPO update; (state, losses + episode metrics)."""
+    adv, ret = gae(
+        traj["reward"],
+        traj["values_raw"],
+        traj["bootstrap"],
+        traj["terminated"],
+        traj["done"],
+        cfg.gamma,
+        cfg.gae_lambda,
+    )
+    flat = lambda x: x.reshape(-1, *x.shape[3:])
+    batch = ppo.Batch(
+        obs=flat(traj["obs"]),
+        critic_in=flat(traj["critic_in"]),
+        actions=flat(traj["actions"]),
+        logp=flat(traj["logp"]),
+        values=flat(traj["values"]),
+        advantages=flat(adv),
+        returns=flat(ret),
+    )
+    ts, losses = ppo.update(ts, batch, key, net, cfg)
+    metrics = {**losses, **_episode_metrics(stats), "reward/total": jnp.mean(traj["reward"])}
+    return ts, metrics
 
 
 def _episode_metrics(stats: dict) -> dict:
