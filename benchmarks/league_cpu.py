@@ -3,7 +3,9 @@
     python benchmarks/league_cpu.py [--rounds 4] [--round-frames 2000000] [--out DIR] [--json]
 
 Each regime runs `agilepe league` (warm-up, then `--rounds` rounds of at most `--round-frames`
-frames per role; the round-end plateau rule is off so every regime spends the same budget).
+frames per role; the round-end plateau rule is off so every regime spends the same budget of
+learner samples per role). The warm-up depends only on the shared train config, so the first
+regime's is copied to the others: every regime starts from the same iter0.
 The script prints, per regime: the per-round table against the scripted opponents, the final
 cross-evaluation matrix (learned pools plus the scripted row and column) with its Nash value,
 and then the cross-regime match: each regime's final pursuer against every regime's final
@@ -14,14 +16,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
 
 from agilepe.env import PursuitEvasion
 from agilepe.eval.crosseval import payoff_matrix, payoff_of_policies
-from agilepe.league.commands import load_league_config, payoff_markdown, report_markdown
+from agilepe.league.commands import load_league_config
+from agilepe.league.report import payoff_markdown, report_markdown
 from agilepe.league.run import LeagueRun, load_pools
+from agilepe.rl.run import TrainRun
 
 REGIMES = ("sp", "fsp", "pfsp")
 
@@ -51,6 +56,7 @@ def main() -> None:
             run = LeagueRun.resume(path)
         else:
             run = LeagueRun.create(load_league_config("quick", regime, sets), path)
+            _share_warmup(out, path)
         print(f"{regime}: training in {path}", file=sys.stderr, flush=True)
         run.train()
         seconds = time.perf_counter() - start
@@ -97,6 +103,18 @@ def main() -> None:
         )
     print("\n## Cross-regime: final pursuers (rows) vs final evaders (columns)\n")
     print(payoff_markdown(match))
+
+
+def _share_warmup(out: Path, path: Path) -> None:
+    """Start from another regime's finished warm-up: it depends only on the train config and
+    seed, which all regimes share, so it is the same run (and the same iter0)."""
+    for other in REGIMES:
+        src = out / other / "warmup"
+        if src != path / "warmup" and (src / "checkpoints").exists():
+            done = TrainRun.resume(src).done
+            if done:
+                shutil.copytree(src, path / "warmup")
+                return
 
 
 if __name__ == "__main__":

@@ -1,30 +1,49 @@
-"""`agilepe demo` end to end on a tiny budget: trains, evaluates beside the scripts, draws."""
+"""`agilepe demo` end to end on a tiny budget: a PFSP league, its report, heatmap and replay."""
 
 from __future__ import annotations
+
+import json
 
 from agilepe.cli import main
 
 TINY = [
-    "ppo.num_envs=32",
-    "ppo.num_steps=16",
-    "ppo.minibatches=2",
-    "net.actor_hidden=[32, 32]",
-    "net.critic_hidden=[32, 32]",
-    "refine.frames=512",
-    "tensorboard=false",
+    "train.ppo.num_envs=32",
+    "train.ppo.num_steps=16",
+    "train.ppo.minibatches=2",
+    "train.net.actor_hidden=[32, 32]",
+    "train.net.critic_hidden=[32, 32]",
+    "train.frames=512",
+    "train.curriculum.anneal_frames=256",
+    "round_frames=512",
+    "rounds=2",
+    "eval_episodes=4",
+    "train.tensorboard=false",
 ]
 
 
-def test_demo_trains_evaluates_and_reruns(tmp_path, capsys):
+def test_demo_runs_a_pfsp_league_reports_and_reruns(tmp_path, capsys):
     out = tmp_path / "demo"
-    argv = ["demo", "--out", str(out), "--frames", "1024", "--episodes", "8"]
+    argv = ["demo", "--out", str(out), "--episodes", "4", "--quiet"]
     argv += [a for s in TINY for a in ("--set", s)]
     assert main(argv) == 0
     text = capsys.readouterr().out
-    assert "learned (" in text and "scripted:tracker" in text and "scripted:pn" in text
-    assert "best scripted one" in text
+    assert "PFSP league in" in text and "2 rounds" in text
+    assert "| pursuer k vs scripted:flee |" in text and "| scripted:pn vs evader k |" in text
+    assert "| iter2 |" in text and "scripted:flee" in text and "Nash value" in text
+    assert (out / "payoff.png").stat().st_size > 10_000
     assert (out / "replay.png").stat().st_size > 10_000
-    assert (out / "checkpoints" / "final.ckpt").exists()
-    assert main(["demo", "--out", str(out), "--episodes", "8", "--json"]) == 0
+    assert (out / "report.md").exists()
+    assert main(["demo", "--out", str(out), "--episodes", "4", "--json", "--quiet"]) == 0
     captured = capsys.readouterr()
-    assert "re-evaluating" in captured.err and '"rows"' in captured.out
+    assert "re-evaluating" in captured.err
+    result = json.loads(captured.out)
+    assert result["rounds"] == 2 and len(result["crosseval"]["rows"]) == 4  # iter0-2 + scripted
+
+
+def test_demo_refuses_a_directory_that_holds_something_else(tmp_path, capsys):
+    out = tmp_path / "old"
+    out.mkdir()
+    (out / "config.yaml").write_text("role: pursuer\n")
+    assert main(["demo", "--out", str(out)]) == 2
+    assert "holds no league" in capsys.readouterr().err
+    assert (out / "config.yaml").read_text() == "role: pursuer\n"

@@ -1,9 +1,12 @@
-"""`agilepe demo` (what `make demo` runs): train a pursuer, evaluate it honestly, draw a replay.
+"""`agilepe demo` (what `make demo` runs): a short PFSP league, its report and payoff heatmap.
 
-Trains a pursuer against `scripted:flee` with the quick preset (a few minutes on a laptop CPU),
-then evaluates it over 512 episodes (deterministic actions, nominal FOV and dynamics) beside the
-best scripted pursuer on the same initial conditions, and writes a replay PNG. Run it again and
-it continues an unfinished run, or re-evaluates a finished one.
+On the quick preset with a small budget (`DEMO_SETS`, about 10 minutes on a 2-core laptop CPU):
+a warm-up of both roles against the scripted opponents under the online curriculum, then a few
+PFSP rounds. It then prints the per-iteration table against the scripted opponents (the
+paper's Table), cross-evaluates every archived pursuer against every archived evader plus the
+scripted row and column (the paper's payoff figure, with the meta-game's Nash value), and draws
+a replay of the final pursuer against the final evader. Run it again and it continues an
+unfinished league, or re-evaluates a finished one.
 """
 
 from __future__ import annotations
@@ -16,84 +19,106 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from agilepe.rl import checkpoint as C
+from agilepe.config import ConfigError
+
+DEMO_SETS = [
+    "regime=pfsp",
+    "rounds=3",
+    "round_frames=1000000",
+    "train.frames=6000000",
+    "train.curriculum.anneal_frames=3000000",
+    "train.convergence.min_iterations=100",
+    "eval_episodes=128",
+]
+"""The demo's budget over the quick league preset: 6 M warm-up and 3 M league frames per role."""
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    """Train (or continue), evaluate beside the scripted pursuers, write a replay."""
-    from agilepe.control.registry import names, resolve
+    """Train (or continue) the demo league, then report, cross-evaluate and draw a replay."""
     from agilepe.env import PursuitEvasion
     from agilepe.eval.commands import write_replay
+    from agilepe.eval.crosseval import payoff_matrix, write_outputs
     from agilepe.eval.match import play
-    from agilepe.eval.table import summarize
-    from agilepe.rl.commands import run_with_progress
-    from agilepe.rl.config_train import load_config
-    from agilepe.rl.run import TrainRun, load_learned
+    from agilepe.league.commands import load_league_config, run_league
+    from agilepe.league.report import payoff_markdown, report_markdown
+    from agilepe.league.run import CONFIG_FILE, LeagueRun, load_pools
 
     out = Path(args.out)
-    sets = ["role=pursuer", f"evader_opponent={args.opponent}", f"seed={args.seed}"]
-    if args.frames is not None:
-        sets.append(f"frames={args.frames}")
-    sets += args.set or []
-    if C.latest(out) is not None or (out / "config.yaml").exists():
-        run = TrainRun.resume(out)
+    if (out / CONFIG_FILE).exists():
+        run = LeagueRun.resume(out)
         state = "finished; re-evaluating" if run.done else "continuing"
-        print(f"{out} already holds a run ({state})", file=sys.stderr)
+        print(f"{out} already holds a league ({state})", file=sys.stderr)
+    elif out.exists() and any(out.iterdir()):
+        raise ConfigError(
+            f"{out} is not empty and holds no league (an older demo's run?): "
+            "move it away or pick another --out"
+        )
     else:
-        run = TrainRun.create(load_config("quick", None, sets), out)
-        print(
-            f"training a pursuer against {args.opponent} (quick preset) in {out}", file=sys.stderr
-        )
+        sets = [*DEMO_SETS, f"train.seed={args.seed}", *(args.set or [])]
+        run = LeagueRun.create(load_league_config("quick", None, sets), out)
     if not run.done:
-        run_with_progress(run)
-    cfg = run.cfg
-    env = PursuitEvasion(cfg.env)
+        run_league(run, quiet=args.quiet)
+    report = report_markdown(out)
+    cfg, pools = load_pools(out)
+    env = PursuitEvasion(cfg.train.env)
+    print(f"cross-evaluating over {args.episodes} episodes per pair…", file=sys.stderr)
+    cross = payoff_matrix(
+        env,
+        pools,
+        args.episodes,
+        args.seed,
+        scripted_pursuer=cfg.train.pursuer_opponent,
+        scripted_evader=cfg.train.evader_opponent,
+    )
+    title = f"{cfg.regime.upper()} demo league: pursuer in-FOV rate"
+    files = write_outputs(cross, out, title)
+    (pp, ppool), (ep, epool) = pools["pursuer"], pools["evader"]
     params = env.default_params().replace(randomization=np.float32(0.0))
-    key = jax.random.PRNGKey(args.seed + 1)
-    opponent = resolve(cfg.evader_opponent)
-    learned, p_params, _ = load_learned(out, "pursuer")
-    rows = []
-    print(f"evaluating over {args.episodes} episodes…", file=sys.stderr)
-    for name, policy, pp in [("learned (" + str(out) + ")", learned, p_params)] + [
-        (n, resolve(n), None) for n in names("pursuer")
-    ]:
-        r = play(env, policy, opponent, key, args.episodes, pursuer_params=pp, env_params=params)
-        rows.append({"pursuer": name, **summarize(r, env.cfg.sim.control_dt)})
     replay = out / "replay.png"
-    r = play(env, learned, opponent, key, 3, pursuer_params=p_params, env_params=params, record=3)
+    r = play(
+        env,
+        pp,
+        ep,
+        jax.random.PRNGKey(args.seed + 1),
+        3,
+        pursuer_params=ppool.member_params(ppool.size - 1),
+        evader_params=epool.member_params(epool.size - 1),
+        env_params=params,
+        record=3,
+    )
     write_replay(replay, env, r)
+    (out / "report.md").write_text(report + "\n")
     if args.json:
-        print(json.dumps({"run": str(out), "evader": cfg.evader_opponent, "rows": rows}))
+        print(json.dumps({"run": str(out), "rounds": run.round, "crosseval": cross}))
         return 0
+    n = cross["nash"]
+    frames = run.sides["pursuer"].frames
     print(
-        f"\npursuers vs {cfg.evader_opponent}: {args.episodes} episodes each, deterministic, "
-        "nominal FOV and dynamics, same initial conditions"
+        f"\n# {cfg.regime.upper()} league in {out}: {run.round} rounds, "
+        f"{frames / 1e6:.1f} M league frames per role after the warm-up\n"
     )
-    print(f"{'pursuer':<28} {'in-FOV rate':>16} {'capture':>8} {'out':>6} {'distance':>9}")
-    for row in rows:
-        print(
-            f"{row['pursuer']:<28} {row['in_fov_rate']:>9.3f} ± {row['in_fov_ci95']:.3f} "
-            f"{100 * row['capture']:>7.1f}% {100 * row['out_of_bounds']:>5.1f}% "
-            f"{row['mean_distance']:>7.2f} m"
-        )
-    best = max(rows[1:], key=lambda x: x["in_fov_rate"])
-    verdict = "beats" if rows[0]["in_fov_rate"] > best["in_fov_rate"] else "does not beat"
+    print(report)
     print(
-        f"\nthe learned pursuer {verdict} the best scripted one ({best['pursuer']}); "
-        f"{run.learners[0].frames / 1e6:.1f} M training frames"
+        f"\ncross-evaluation, {args.episodes} episodes per pair (rows: pursuers; columns: "
+        "evaders; cell: the pursuer's in-FOV rate):\n"
     )
-    print(f"replay: {replay}   logs: {out}/metrics.jsonl, TensorBoard: {out}/tb")
+    print(payoff_markdown(cross))
+    print(
+        f"\nmeta-game Nash value {n['value']:.3f} (pursuer support "
+        f"{', '.join(n['pursuer_support'])}; evader support {', '.join(n['evader_support'])})"
+    )
+    print(f"\nheatmap: {files[-1]}   replay: {replay}   report: {out}/report.md")
+    print(f"logs: {out}/metrics.jsonl, TensorBoard: {out}/tb")
     return 0
 
 
 def add_command(sub) -> None:
     """Register `demo` on the `agilepe` sub-parser."""
-    p = sub.add_parser("demo", help="train a pursuer (quick preset), evaluate it, draw a replay")
+    p = sub.add_parser("demo", help="a short PFSP league (quick preset): report, payoff heatmap")
     p.add_argument("--out", default="runs/demo", help="run directory (default runs/demo)")
-    p.add_argument("--opponent", default="scripted:flee", help="the scripted evader to train on")
-    p.add_argument("--frames", type=int, help="first-stage frames (default: the quick preset's)")
-    p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a train field")
-    p.add_argument("--episodes", type=int, default=512, help="evaluation episodes")
+    p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a league field")
+    p.add_argument("--episodes", type=int, default=32, help="cross-evaluation episodes per pair")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed")
-    p.add_argument("--json", action="store_true", help="print the evaluation as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the cross-evaluation as JSON")
     p.set_defaults(func=cmd_demo)

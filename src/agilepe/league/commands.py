@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -29,9 +30,7 @@ def load_league_config(preset: str, regime: str | None = None, sets: list[str] |
 
 def cmd_league(args: argparse.Namespace) -> int:
     """Warm up, then train SP / FSP / PFSP rounds; resumable."""
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
+    from agilepe.league.report import report_markdown
     from agilepe.league.run import LeagueRun
 
     if args.resume:
@@ -40,33 +39,63 @@ def cmd_league(args: argparse.Namespace) -> int:
         if not args.out:
             raise ConfigError("--out runs/NAME is required")
         run = LeagueRun.create(load_league_config(args.preset, args.regime, args.set), args.out)
+    run_league(run, quiet=args.quiet)
+    print(report_markdown(run.run_dir))
+    return 0
+
+
+def run_league(run, quiet: bool = False) -> None:
+    """Train a league to its end under a progress bar (phase, iteration, training in-FOV)."""
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
     cfg = run.cfg
     print(
         f"{cfg.regime} league in {run.run_dir}: warm-up, then {cfg.rounds} rounds of up to "
         f"{cfg.round_frames / 1e6:g} M frames per role",
         file=sys.stderr,
     )
-    console = Console(stderr=True, quiet=args.quiet)
+    console = Console(stderr=True, quiet=quiet)
     cols = (
         TextColumn("[bold]{task.description}"),
         BarColumn(),
-        TextColumn("iter {task.fields[it]}  in-FOV {task.fields[fov]}"),
+        TextColumn("{task.fields[frames]} frames  in-FOV {task.fields[fov]}"),
         TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
     )
+    # Frames summed over both roles: the warm-up's budget, then every round's.
+    total = 2 * (cfg.train.frames + cfg.rounds * cfg.round_frames)
+    seen: dict[tuple[str, str], int] = {}
     with Progress(*cols, console=console) as bar:
-        task = bar.add_task("warm-up", total=cfg.rounds, completed=run.round, it=0, fov="—")
+        task = bar.add_task("warm-up", total=total, frames="0", fov="—")
 
         def tick(row: dict) -> None:
-            fov = row.get("pursuer/step_in_fov", float("nan"))
-            phase = f"round {run.round + 1}/{cfg.rounds}" if run.sides else "warm-up"
+            league = bool(run.sides)
+            for role in ("pursuer", "evader"):
+                if f"{role}/frames" in row:
+                    seen[("league" if league else "warmup", role)] = row[f"{role}/frames"]
+            warm = sum(v for (k, _), v in seen.items() if k == "warmup")
+            done = sum(v for (k, _), v in seen.items() if k == "league")
+            done += 2 * cfg.train.frames if league else warm
+            fov = row.get("pursuer/step_in_fov", row.get("evader/step_in_fov", float("nan")))
+            phase = f"round {run.round + 1}/{cfg.rounds}" if league else "warm-up"
             bar.update(
-                task, completed=run.round, description=phase, it=run.iteration, fov=f"{fov:.3f}"
+                task,
+                completed=min(done, total),
+                description=phase,
+                frames=f"{done / 1e6:.1f} M",
+                fov=f"{fov:.3f}",
             )
 
         run.train(on_iteration=tick)
-        bar.update(task, completed=run.round)
-    print(report_markdown(run.run_dir))
-    return 0
+        bar.update(task, completed=total)
 
 
 def cmd_crosseval(args: argparse.Namespace) -> int:
@@ -91,6 +120,8 @@ def cmd_crosseval(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result))
         return 0
+    from agilepe.league.report import payoff_markdown
+
     print(payoff_markdown(result))
     n = result["nash"]
     print(
@@ -101,57 +132,20 @@ def cmd_crosseval(args: argparse.Namespace) -> int:
     return 0
 
 
-def payoff_markdown(result: dict) -> str:
-    """The payoff matrix as a Markdown table."""
-    lines = ["| pursuer \\ evader | " + " | ".join(result["cols"]) + " |"]
-    lines.append("| --- |" + " ---: |" * len(result["cols"]))
-    for name, row in zip(result["rows"], result["matrix"]):
-        lines.append(f"| {name} | " + " | ".join(f"{x:.3f}" for x in row) + " |")
-    return "\n".join(lines)
-
-
-def report_markdown(run_dir: str | Path) -> str:
-    """The paper's per-iteration table: pursuer k vs the scripted evader, evader k vs the
-    scripted pursuer (the scripted pursuer's in-FOV rate), with the scripted pair as "Scr."."""
-    from agilepe.league.run import read_rounds
-
-    rounds = read_rounds(run_dir)
-    if not rounds:
-        raise ConfigError(f"{run_dir}: no rounds.jsonl yet (the warm-up has not finished)")
-    p_opp, e_opp = rounds[0]["pursuer"]["opponent"], rounds[0]["evader"]["opponent"]
-    head = "| Iter. | " + " | ".join(str(r["round"]) for r in rounds) + " |"
-    sep = "| --- |" + " ---: |" * len(rounds)
-    row_p = (
-        f"| pursuer k vs {p_opp} | "
-        + " | ".join(f"{r['pursuer']['in_fov_rate']:.2f}" for r in rounds)
-        + " |"
-    )
-    row_e = (
-        f"| {e_opp} vs evader k | "
-        + " | ".join(f"{r['evader']['in_fov_rate']:.2f}" for r in rounds)
-        + " |"
-    )
-    n = rounds[0]["pursuer"]["episodes"]
-    return "\n".join(
-        [
-            f"In-FOV rate of the pursuer, {n} episodes per cell, deterministic, nominal dynamics "
-            "(pursuer k: higher is better; evader k: lower is better).",
-            "",
-            head,
-            sep,
-            row_p,
-            row_e,
-        ]
-    )
-
-
 def cmd_report(args: argparse.Namespace) -> int:
-    """Print and write (report.md) the per-iteration table of a league run."""
-    text = report_markdown(args.run)
-    out = Path(args.run) / "report.md"
-    out.write_text(text + "\n")
+    """Print and write the per-iteration tables and the seed curves of league runs."""
+    from agilepe.league.report import full_report
+
+    runs = [Path(r) for r in args.runs]
+    if args.out:
+        out = Path(args.out)
+    elif len(runs) == 1:
+        out = runs[0]
+    else:
+        out = Path(os.path.commonpath([r.resolve() for r in runs]))
+    text, files = full_report(runs, out)
     print(text)
-    print(f"\nwrote {out}", file=sys.stderr)
+    print("\nwrote " + ", ".join(str(f) for f in files), file=sys.stderr)
     return 0
 
 
@@ -175,6 +169,12 @@ def add_commands(sub) -> None:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_crosseval)
 
-    p = sub.add_parser("report", help="the per-iteration table of a league vs the scripts")
-    p.add_argument("run", help="league run directory")
+    p = sub.add_parser(
+        "report", help="per-iteration tables vs the scripts; in-FOV curves across seeds"
+    )
+    p.add_argument("runs", nargs="+", help="league run directories (several seeds: mean, band)")
+    p.add_argument(
+        "--out",
+        help="where report.md and curves.png go (default: the run, or the runs' common parent)",
+    )
     p.set_defaults(func=cmd_report)

@@ -1,0 +1,183 @@
+"""`agilepe report`: the paper's per-iteration table and the in-FOV learning curves across seeds.
+
+    agilepe report runs/sp_s0                         # one league: its table and its curve
+    agilepe report runs/sp_s0 runs/sp_s1 runs/sp_s2   # several seeds: mean and band per regime
+
+The table is each archived pursuer against the scripted evader and each archived evader against
+the scripted pursuer (`rounds.jsonl`). The curves are the per-step in-FOV rate of the league's
+training rollouts (`metrics.jsonl`: the pursuer learner's `step_in_fov`, which in naive SP's
+shared rollout is the one game both learners play) against league frames per role, averaged
+across the runs of each regime, with a band of ± one standard deviation across seeds.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from agilepe.config import ConfigError
+
+CURVE_KEY = "pursuer/step_in_fov"
+FRAMES_KEY = "pursuer/frames"
+
+
+def payoff_markdown(result: dict) -> str:
+    """A payoff matrix (`eval.crosseval.payoff_matrix`) as a Markdown table."""
+    lines = ["| pursuer \\ evader | " + " | ".join(result["cols"]) + " |"]
+    lines.append("| --- |" + " ---: |" * len(result["cols"]))
+    for name, row in zip(result["rows"], result["matrix"], strict=True):
+        lines.append(f"| {name} | " + " | ".join(f"{x:.3f}" for x in row) + " |")
+    return "\n".join(lines)
+
+
+def report_markdown(run_dir: str | Path) -> str:
+    """The paper's per-iteration table: pursuer k vs the scripted evader, evader k vs the
+    scripted pursuer (the scripted pursuer's in-FOV rate), with out-of-bounds shares."""
+    from agilepe.league.run import read_rounds
+
+    rounds = read_rounds(run_dir)
+    if not rounds:
+        raise ConfigError(f"{run_dir}: no rounds.jsonl yet (the warm-up has not finished)")
+    p_opp, e_opp = rounds[0]["pursuer"]["opponent"], rounds[0]["evader"]["opponent"]
+    cell = lambda r: f"{r['in_fov_rate']:.2f} ({100 * r['out_of_bounds']:.0f} %)"
+    lines = [
+        "| Iter. | " + " | ".join(str(r["round"]) for r in rounds) + " |",
+        "| --- |" + " ---: |" * len(rounds),
+        f"| pursuer k vs {p_opp} | " + " | ".join(cell(r["pursuer"]) for r in rounds) + " |",
+        f"| {e_opp} vs evader k | " + " | ".join(cell(r["evader"]) for r in rounds) + " |",
+    ]
+    n = rounds[0]["pursuer"]["episodes"]
+    head = (
+        f"In-FOV rate of the pursuer, {n} episodes per cell, deterministic, nominal dynamics "
+        "(pursuer k: higher is better; evader k: lower is better); out-of-bounds episodes in "
+        "brackets."
+    )
+    return "\n".join([head, "", *lines])
+
+
+def run_curve(run_dir: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """(league frames per role, training in-FOV rate) of one league, one point per iteration."""
+    path = Path(run_dir) / "metrics.jsonl"
+    if not path.exists():
+        raise ConfigError(f"{run_dir}: no metrics.jsonl (has the league started?)")
+    frames, fov = [], []
+    for line in path.read_text().splitlines():
+        if not line.strip():
+            continue
+        row = json.loads(line)
+        if CURVE_KEY in row and FRAMES_KEY in row:
+            frames.append(row[FRAMES_KEY])
+            fov.append(row[CURVE_KEY])
+    return np.asarray(frames, np.float64), np.asarray(fov, np.float64)
+
+
+def trailing_mean(y: np.ndarray, k: int) -> np.ndarray:
+    """Mean of the last k values at every index (fewer at the start)."""
+    c = np.concatenate([[0.0], np.cumsum(y)])
+    i = np.arange(1, y.size + 1)
+    lo = np.maximum(i - max(k, 1), 0)
+    return (c[i] - c[lo]) / (i - lo)
+
+
+def seed_curves(run_dirs: list[str | Path], points: int = 50, smooth: int = 5) -> dict:
+    """Curves of several runs on a shared frame grid: {"frames", "runs", "mean", "std", ...}.
+
+    Each run is smoothed by a trailing mean over `smooth` iterations (the per-iteration rate is
+    noisy), then interpolated onto `points` frame counts up to the shortest run's last frame.
+    """
+    raw = [run_curve(d) for d in run_dirs]
+    empty = [str(d) for d, (f, _) in zip(run_dirs, raw, strict=True) if f.size == 0]
+    if empty:
+        raise ConfigError(f"no league iterations logged yet in {', '.join(empty)}")
+    end = min(f[-1] for f, _ in raw)
+    start = max(f[0] for f, _ in raw)
+    grid = np.linspace(start, end, points) if end > start else np.asarray([end])
+    ys = []
+    for f, y in raw:
+        ys.append(np.interp(grid, f, trailing_mean(y, smooth)))
+    ys = np.stack(ys)
+    return {
+        "frames": grid.tolist(),
+        "runs": [str(d) for d in run_dirs],
+        "curves": ys.tolist(),
+        "mean": ys.mean(0).tolist(),
+        "std": ys.std(0).tolist(),
+        "min": ys.min(0).tolist(),
+        "max": ys.max(0).tolist(),
+    }
+
+
+def curves_markdown(regime: str, c: dict, rows: int = 8) -> str:
+    """A few points of a regime's seed curves as a Markdown table."""
+    n = len(c["frames"])
+    pick = sorted({round(i * (n - 1) / max(rows - 1, 1)) for i in range(rows)})
+    lines = [
+        f"{regime.upper()} training in-FOV rate across {len(c['runs'])} seed(s) "
+        "(mean ± std, [min, max]):",
+        "",
+        "| league frames per role | in-FOV rate | range |",
+        "| ---: | ---: | ---: |",
+    ]
+    for i in pick:
+        lines.append(
+            f"| {c['frames'][i] / 1e6:.2f} M | {c['mean'][i]:.3f} ± {c['std'][i]:.3f} | "
+            f"[{c['min'][i]:.3f}, {c['max'][i]:.3f}] |"
+        )
+    return "\n".join(lines)
+
+
+def write_curves_png(curves: dict[str, dict], path: str | Path) -> Path:
+    """One panel per regime: each seed thin, the mean bold, ± one std shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(curves), figsize=(5.5 * len(curves), 3.8), squeeze=False)
+    for ax, (regime, c) in zip(axes[0], curves.items(), strict=True):
+        x = np.asarray(c["frames"]) / 1e6
+        mean, std = np.asarray(c["mean"]), np.asarray(c["std"])
+        for y in c["curves"]:
+            ax.plot(x, y, lw=0.8, alpha=0.5, color="tab:gray")
+        ax.fill_between(x, mean - std, mean + std, color="tab:red", alpha=0.25, label="± 1 std")
+        ax.plot(x, mean, color="tab:red", lw=2.0, label=f"mean of {len(c['runs'])} seed(s)")
+        ax.set_ylim(0.0, 1.0)
+        ax.set_xlabel("league frames per role (M)")
+        ax.set_ylabel("training in-FOV rate")
+        ax.set_title(f"{regime.upper()}: in-FOV rate during training")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def full_report(run_dirs: list[str | Path], out: str | Path) -> tuple[str, list[Path]]:
+    """(Markdown, written files): every run's table, then the seed curves of each regime."""
+    from agilepe.config import load_yaml
+    from agilepe.league.run import CONFIG_FILE, SelfPlayConfig
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    groups: dict[str, list[Path]] = {}
+    parts = []
+    for d in map(Path, run_dirs):
+        if not (d / CONFIG_FILE).exists():
+            raise ConfigError(f"{d}: not a league run (no {CONFIG_FILE})")
+        cfg = load_yaml(SelfPlayConfig, d / CONFIG_FILE)
+        groups.setdefault(cfg.regime, []).append(d)
+        parts.append(
+            f"## {d} ({cfg.regime.upper()}, seed {cfg.train.seed})\n\n{report_markdown(d)}"
+        )
+    curves = {regime: seed_curves(dirs) for regime, dirs in groups.items()}
+    parts += [curves_markdown(regime, c) for regime, c in curves.items()]
+    text = "\n\n".join(parts)
+    files = [out / "report.md", write_curves_png(curves, out / "curves.png")]
+    files[0].write_text(text + "\n")
+    (out / "curves.json").write_text(json.dumps(curves))
+    files.append(out / "curves.json")
+    return text, files
