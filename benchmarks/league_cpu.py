@@ -9,7 +9,8 @@ regime's is copied to the others: every regime starts from the same iter0.
 The script prints, per regime: the per-round table against the scripted opponents, the final
 cross-evaluation matrix (learned pools plus the scripted row and column) with its Nash value,
 and then the cross-regime match: each regime's final pursuer against every regime's final
-evader. Runs are kept in `--out` (default `runs/league_cpu`) and resumed if present.
+evader. With `--sp-seeds N`, naive SP also runs seeds 1 … N−1 (each with its own warm-up) and
+the script prints their training in-FOV curves across seeds and draws `sp_curves.png`. Runs are kept in `--out` (default `runs/league_cpu`) and resumed if present.
 """
 
 from __future__ import annotations
@@ -24,7 +25,13 @@ from pathlib import Path
 from agilepe.env import PursuitEvasion
 from agilepe.eval.crosseval import payoff_matrix, payoff_of_policies
 from agilepe.league.commands import load_league_config
-from agilepe.league.report import payoff_markdown, report_markdown
+from agilepe.league.report import (
+    curves_markdown,
+    payoff_markdown,
+    report_markdown,
+    seed_curves,
+    write_curves_png,
+)
 from agilepe.league.run import LeagueRun, load_pools
 from agilepe.rl.run import TrainRun
 
@@ -38,18 +45,19 @@ def main() -> None:
     p.add_argument("--warmup-frames", type=int, default=10_000_000, help="per role")
     p.add_argument("--episodes", type=int, default=64, help="cross-evaluation episodes per pair")
     p.add_argument("--regimes", nargs="+", default=list(REGIMES), choices=REGIMES)
+    p.add_argument("--sp-seeds", type=int, default=1, help="naive SP seeds for the learning curves")
     p.add_argument("--out", default="runs/league_cpu")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     out = Path(args.out)
     results: dict = {}
+    sets = [
+        f"rounds={args.rounds}",
+        f"round_frames={args.round_frames}",
+        f"train.frames={args.warmup_frames}",
+        "plateau_min_iterations=1000000000",
+    ]
     for regime in args.regimes:
-        sets = [
-            f"rounds={args.rounds}",
-            f"round_frames={args.round_frames}",
-            f"train.frames={args.warmup_frames}",
-            "plateau_min_iterations=1000000000",
-        ]
         path = out / regime
         start = time.perf_counter()
         if (path / "league.yaml").exists():
@@ -77,6 +85,23 @@ def main() -> None:
             "env": env,
             "pools": pools,
         }
+    curves_text, curve_runs = "", []
+    if "sp" in args.regimes and args.sp_seeds > 1:
+        curve_runs = [out / "sp"]
+        for seed in range(1, args.sp_seeds):
+            path = out / f"sp_seed{seed}"
+            if (path / "league.yaml").exists():
+                run = LeagueRun.resume(path)
+            else:
+                cfg = load_league_config("quick", "sp", [*sets, f"train.seed={seed}"])
+                run = LeagueRun.create(cfg, path)
+            print(f"sp seed {seed}: training in {path}", file=sys.stderr, flush=True)
+            run.train()
+            curve_runs.append(path)
+        c = seed_curves(curve_runs)
+        write_curves_png({"sp": c}, out / "sp_curves.png")
+        curves_text = curves_markdown("sp", c)
+        results["sp"]["seed_curves"] = c
     finals = []
     for regime, r in results.items():
         for role in ("pursuer", "evader"):
@@ -103,6 +128,11 @@ def main() -> None:
         )
     print("\n## Cross-regime: final pursuers (rows) vs final evaders (columns)\n")
     print(payoff_markdown(match))
+    if curves_text:
+        print(f"\n## Naive SP across seeds ({out / 'sp_curves.png'})\n")
+        print(curves_text)
+        for d in curve_runs[1:]:
+            print(f"\n{d}:\n\n{report_markdown(d)}")
 
 
 def _share_warmup(out: Path, path: Path) -> None:

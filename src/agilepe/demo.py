@@ -25,12 +25,12 @@ DEMO_SETS = [
     "regime=pfsp",
     "rounds=3",
     "round_frames=1000000",
+    "plateau_min_iterations=60",
     "train.frames=6000000",
-    "train.curriculum.anneal_frames=3000000",
-    "train.convergence.min_iterations=100",
     "eval_episodes=128",
 ]
-"""The demo's budget over the quick league preset: 6 M warm-up and 3 M league frames per role."""
+"""The demo's budget over the quick league preset: a warm-up of up to 6 M frames per role (the
+preset's 4 M-frame curriculum), then 3 PFSP rounds of 0.5 to 1 M frames per role."""
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
