@@ -3,6 +3,8 @@ resume, cross-evaluation against the scripted table, the CLI."""
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -14,11 +16,13 @@ from agilepe.env import EnvConfig, PursuitEvasion
 from agilepe.eval.crosseval import payoff_matrix, payoff_of_policies
 from agilepe.eval.table import scripted_table
 from agilepe.league.commands import load_league_config
-from agilepe.league.opponent import PoolOpponent
+from agilepe.league.matchmaking import WinRates
+from agilepe.league.opponent import MixedOpponent, PoolOpponent
 from agilepe.league.pool import Pool
-from agilepe.league.run import LeagueRun, load_pools, read_rounds
+from agilepe.league.run import LeagueRun, Side, load_pools, read_rounds
 from agilepe.rl import ppo
 from agilepe.rl.config import NetworkConfig, PPOConfig
+from agilepe.rl.curriculum import Plateau
 from agilepe.rl.policy import LearnedPolicy, policy_params
 from agilepe.rl.train import Curriculum, Trainer
 
@@ -130,7 +134,8 @@ def test_league_config_validation():
 def test_league_rounds_pools_and_resume(tmp_path, regime):
     # SP's joint rollout runs on every arena: 512 frames per role and iteration, twice a split
     # regime's, so its rounds get twice the frames to keep the same iteration layout.
-    sets = TINY + (["round_frames=1024"] if regime == "sp" else [])
+    # PFSP here also mixes in the scripted opponent: its memory must survive resume too.
+    sets = TINY + (["round_frames=1024"] if regime == "sp" else ["league.scripted_share=0.25"])
     cfg = load_league_config("quick", regime, sets)
     ref = LeagueRun.create(cfg, tmp_path / "ref")
     ref.train()
@@ -208,3 +213,64 @@ def test_payoff_of_scripted_members_equals_the_scripted_table(env):
     )
     want = np.array([[r["in_fov_rate"] for r in table if r["pursuer"] == p] for p in ps])
     np.testing.assert_allclose(got["matrix"], want, rtol=0, atol=1e-7)
+
+
+def test_mixed_opponent_share_draws_and_scripted_arenas(env):
+    scripted = resolve("scripted:flee")
+    opp = MixedOpponent(
+        PoolOpponent(LearnedPolicy("evader", NET, PPO, deterministic=True)), scripted
+    )
+    pool = Pool.create(member(env, jax.random.PRNGKey(0), bias=5.0), 2)
+    pool.add(member(env, jax.random.PRNGKey(0), bias=5.0), {"name": "m"})
+    b = 4096
+    obs_env, state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(1), b))
+    mem = opp.init(jax.random.PRNGKey(2), env, b)
+    act = jax.jit(lambda p, k, m: opp.act(p, env, k, obs_env, state, m))
+    params = lambda share: {"pool": pool.params, "probs": jnp.array([1.0, 0.0]), "share": share}
+    key = jax.random.PRNGKey(3)
+    a_pool, _ = opp.pool.act(
+        params(0.0), env, jax.random.split(key, 3)[0], obs_env, state, opp.pool.init(None, env, b)
+    )
+    a_s, _ = scripted.act(None, env, jax.random.split(key, 3)[1], obs_env, state, mem["smem"])
+    a0, m0 = act(params(0.0), key, mem)
+    a1, m1 = act(params(1.0), key, mem)
+    np.testing.assert_array_equal(a0, a_pool)
+    np.testing.assert_allclose(a1, a_s, atol=1e-5)  # jitted vs eager: ulps apart
+    assert np.all(np.asarray(m0["index"]) == 0) and np.all(np.asarray(m1["index"]) == -1)
+    a3, m3 = act(params(0.3), key, mem)
+    script = np.asarray(m3["script"])
+    assert abs(script.mean() - 0.3) <= 4 * np.sqrt(0.3 * 0.7 / b)
+    np.testing.assert_array_equal(np.asarray(m3["index"]) == -1, script)
+    np.testing.assert_allclose(np.asarray(a3)[script], np.asarray(a_s)[script], atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(a3)[~script], np.asarray(a_pool)[~script])
+    # Held until the episode ends, then redrawn.
+    _, held = act(params(1.0), jax.random.PRNGKey(4), m3)
+    np.testing.assert_array_equal(held["script"], m3["script"])
+    done = jnp.arange(b) < b // 2
+    _, redrawn = act(params(1.0), jax.random.PRNGKey(5), opp.reset_done(key, env, done, held))
+    assert np.all(np.asarray(redrawn["script"])[: b // 2])
+    np.testing.assert_array_equal(np.asarray(redrawn["script"])[b // 2 :], script[b // 2 :])
+
+
+def test_scripted_episodes_stay_out_of_the_win_rates(tmp_path):
+    with pytest.raises(Exception, match="scripted_share applies to fsp and pfsp"):
+        load_league_config("quick", "sp", ["league.scripted_share=0.5"])
+    cfg = load_league_config("quick", "pfsp", [*TINY, "league.scripted_share=0.5"])
+    run = LeagueRun(cfg, tmp_path)
+    run.sides = {
+        r: Side(r, None, None, WinRates(cfg.league, r), Plateau(5, 0.01, 1))
+        for r in ("pursuer", "evader")
+    }
+    run.pools = {r: SimpleNamespace(size=2) for r in ("pursuer", "evader")}
+    for side in run.sides.values():
+        side.win_rates.add_member()
+        side.win_rates.add_member()
+    detail = {
+        "done": np.array([[True, True, True, False]]),
+        "in_fov_rate": np.array([[0.9, 0.1, 0.9, 0.9]]),
+        "opponent": np.array([[-1, 1, -1, 0]]),
+    }
+    metrics = {"policy_loss": 0.0, "value_loss": 0.0, "step_in_fov": 0.5, "episodes_detail": detail}
+    row = run._record("pursuer", metrics, PPOConfig(num_envs=4, num_steps=1, minibatches=1))
+    np.testing.assert_array_equal(run.sides["pursuer"].win_rates.played, [0, 1])
+    assert row["pursuer/episode_outcome"] == pytest.approx(2 / 3)  # all finished episodes

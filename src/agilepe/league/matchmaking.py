@@ -48,6 +48,10 @@ class LeagueConfig(Validated):
     opponent is still revisited now and then, which detects forgetting); 0 disables it."""
     pool_capacity: int = bounded(32, 2, 4096)
     """Archived policies kept per role; when full the oldest member other than slot 0 is evicted."""
+    scripted_share: float = bounded(0.0, 0.0, 1.0)
+    """Share of a learner's arenas (FSP, PFSP) that meet the warm-up's scripted opponent instead
+    of a pool member, drawn per arena at each episode start; 0 (the default) is the paper's
+    league. Scripted episodes stay out of the win rates."""
 
 
 def _check_rates(x: np.ndarray, what: str) -> None:

@@ -76,3 +76,67 @@ class PoolOpponent:
         o = obs[:, team.start : team.stop]
         a = jax.vmap(self.policy.forward)(member, o, jax.random.split(k_act, b))
         return a + action_offset(env), {"index": index, "fresh": jnp.zeros((b,), bool)}
+
+
+@dataclass(frozen=True)
+class MixedOpponent:
+    """A pool member in most arenas, the scripted opponent in a share of them (`league.
+    scripted_share`): each arena draws which at every episode start, so the learners keep
+    meeting the simple patterns the warm-up taught them alongside the archived policies.
+
+    Memory is the pool's plus `script` (B,) bool and the scripted policy's memory under
+    `smem`; `index` is −1 in scripted arenas, so their episodes stay out of the win rates.
+    `params["share"]` is data: changing it never recompiles.
+    """
+
+    pool: PoolOpponent
+    scripted: object
+    """A scripted policy of the pool's role (the interface of `control.registry`)."""
+
+    @property
+    def role(self) -> str:
+        """The opponents' role."""
+        return self.pool.role
+
+    @property
+    def label(self) -> str:
+        """Name for tables."""
+        return f"{self.pool.label}+{self.scripted.label}"
+
+    def init(self, key: Array, env: PursuitEvasion, num_envs: int) -> dict:
+        """Every arena draws pool-or-script and its member on its first step."""
+        k_p, k_s = jax.random.split(key)
+        return {
+            **self.pool.init(k_p, env, num_envs),
+            "script": jnp.zeros((num_envs,), bool),
+            "smem": self.scripted.init(k_s, env, num_envs),
+        }
+
+    def reset_done(self, key: Array, env: PursuitEvasion, done: Array, memory: dict) -> dict:
+        """Finished arenas redraw on their next step; the scripted memory resets as usual."""
+        pool_mem = self.pool.reset_done(key, env, done, memory)
+        smem = self.scripted.reset_done(key, env, done, memory["smem"])
+        return {**pool_mem, "smem": smem}
+
+    def act(
+        self,
+        params: dict,
+        env: PursuitEvasion,
+        key: Array,
+        obs: Array,
+        state: EnvState,
+        memory: dict,
+        speed_scale: Array | float = 1.0,
+    ) -> tuple[Array, dict]:
+        """Each arena's action from its pool member or from the script."""
+        k_pool, k_s, k_draw = jax.random.split(key, 3)
+        b = obs.shape[0]
+        fresh = memory["fresh"]
+        drawn = jax.random.uniform(k_draw, (b,)) < params["share"]
+        script = jnp.where(fresh, drawn, memory["script"])
+        pool_mem = {"index": jnp.maximum(memory["index"], 0), "fresh": fresh}
+        a_pool, pool_mem = self.pool.act(params, env, k_pool, obs, state, pool_mem, speed_scale)
+        a_s, smem = self.scripted.act(None, env, k_s, obs, state, memory["smem"], speed_scale)
+        action = jnp.where(script[:, None, None], a_s, a_pool)
+        index = jnp.where(script, -1, pool_mem["index"])
+        return action, {**pool_mem, "index": index, "script": script, "smem": smem}

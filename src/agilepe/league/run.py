@@ -47,9 +47,10 @@ from agilepe.config import (
     nested,
     to_dict,
 )
+from agilepe.control.registry import resolve
 from agilepe.env import PursuitEvasion
 from agilepe.league.matchmaking import LeagueConfig, WinRates, outcome, sampling_probs
-from agilepe.league.opponent import PoolOpponent
+from agilepe.league.opponent import MixedOpponent, PoolOpponent
 from agilepe.league.pool import Pool
 from agilepe.rl import checkpoint as C
 from agilepe.rl.checkpoint import atomic_write
@@ -100,6 +101,11 @@ class SelfPlayConfig(Validated):
             raise ConfigError(
                 f"train.ppo.num_envs = {ppo.num_envs} must be even, and each half × num_steps "
                 f"must split into minibatches = {ppo.minibatches}"
+            )
+        if self.regime == "sp" and self.league.scripted_share > 0:
+            raise ConfigError(
+                "league.scripted_share applies to fsp and pfsp: naive SP's arenas all play the "
+                "two learners against each other"
             )
 
 
@@ -182,6 +188,9 @@ class LeagueRun:
             if self.joint is None:
                 other = "evader" if role == "pursuer" else "pursuer"
                 opponent = PoolOpponent(self._policy(other))
+                if self.cfg.league.scripted_share > 0:
+                    spec = t.evader_opponent if role == "pursuer" else t.pursuer_opponent
+                    opponent = MixedOpponent(opponent, resolve(spec))
                 trainer = Trainer(self.env, role, opponent, t.net, ppo_cfg, iters * self.cfg.rounds)
                 carry = trainer.init(jax.random.fold_in(key, i))
                 carry = carry.replace(train=warm_trains[role])
@@ -228,7 +237,11 @@ class LeagueRun:
         else:
             x, games = self.sides[role].win_rates.estimate()
             probs[: pool.size] = sampling_probs(x, games, self.cfg.league)
-        return {"pool": pool.params, "probs": jnp.asarray(probs, jnp.float32)}
+        return {
+            "pool": pool.params,
+            "probs": jnp.asarray(probs, jnp.float32),
+            "share": jnp.float32(self.cfg.league.scripted_share),
+        }
 
     def _archive(self, role: str, name: str, parent: str) -> None:
         """Add the current `role` policy to its pool; the other side's win rates follow."""
@@ -290,8 +303,9 @@ class LeagueRun:
             rates = np.clip(np.asarray(detail["in_fov_rate"])[done], 0.0, 1.0)
             opp = np.asarray(detail["opponent"])[done].astype(np.int64)
             result = outcome(rates, self.cfg.league, role)
-            if rates.size:
-                side.win_rates.update(opp, result)
+            pooled = opp >= 0  # −1: an episode against the scripted opponent
+            if pooled.any():
+                side.win_rates.update(opp[pooled], result[pooled])
         n = ppo_cfg.num_envs * ppo_cfg.num_steps
         side.frames += n
         side.round_frames += n
@@ -349,7 +363,6 @@ class LeagueRun:
     def _evaluate_round(self, r: int) -> None:
         """The newest pursuer vs the scripted evader and the newest evader vs the scripted
         pursuer (deterministic, nominal dynamics); appended to rounds.jsonl."""
-        from agilepe.control.registry import resolve
         from agilepe.eval.match import play
         from agilepe.eval.table import summarize
 
