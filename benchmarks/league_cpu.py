@@ -1,6 +1,7 @@
 """SP, FSP and PFSP on the quick preset with the same frame budget, on the CPU.
 
-    python benchmarks/league_cpu.py [--rounds 4] [--round-frames 2000000] [--out DIR] [--json]
+    python benchmarks/league_cpu.py [--rounds 5] [--round-frames 3000000] [--sp-seeds 3]
+                                    [--out DIR] [--json]
 
 Each regime runs `agilepe league` (warm-up, then `--rounds` rounds of at most `--round-frames`
 frames per role; the round-end plateau rule is off so every regime spends the same budget of
@@ -40,12 +41,12 @@ REGIMES = ("sp", "fsp", "pfsp")
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--rounds", type=int, default=4)
-    p.add_argument("--round-frames", type=int, default=2_000_000, help="per role per round")
+    p.add_argument("--rounds", type=int, default=5)
+    p.add_argument("--round-frames", type=int, default=3_000_000, help="per role per round")
     p.add_argument("--warmup-frames", type=int, default=10_000_000, help="per role")
     p.add_argument("--episodes", type=int, default=64, help="cross-evaluation episodes per pair")
     p.add_argument("--regimes", nargs="+", default=list(REGIMES), choices=REGIMES)
-    p.add_argument("--sp-seeds", type=int, default=1, help="naive SP seeds for the learning curves")
+    p.add_argument("--sp-seeds", type=int, default=3, help="naive SP seeds for the learning curves")
     p.add_argument("--out", default="runs/league_cpu")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
