@@ -43,6 +43,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from agilepe.league.report import payoff_markdown, report_markdown
     from agilepe.league.run import CONFIG_FILE, LeagueRun, load_pools
 
+    if args.episodes < 1:  # checked before the training it would otherwise follow
+        raise ConfigError(f"--episodes = {args.episodes}: must be at least 1")
     out = Path(args.out)
     if (out / CONFIG_FILE).exists():
         run = LeagueRun.resume(out)

@@ -104,6 +104,8 @@ def cmd_crosseval(args: argparse.Namespace) -> int:
     from agilepe.eval.crosseval import payoff_matrix, write_outputs
     from agilepe.league.run import load_pools
 
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes = {args.episodes}: must be at least 1")
     cfg, pools = load_pools(args.run)
     env = PursuitEvasion(cfg.train.env)
     result = payoff_matrix(
