@@ -23,9 +23,8 @@ import sys
 import time
 from pathlib import Path
 
-from agilepe.env import PursuitEvasion
-from agilepe.eval.crosseval import payoff_matrix, payoff_of_policies
-from agilepe.league.commands import load_league_config
+from agilepe.eval.crosseval import payoff_of_policies
+from agilepe.league.commands import crosseval_league, load_league_config
 from agilepe.league.report import (
     curves_markdown,
     payoff_markdown,
@@ -33,7 +32,7 @@ from agilepe.league.report import (
     seed_curves,
     write_curves_png,
 )
-from agilepe.league.run import LeagueRun, load_pools
+from agilepe.league.run import LeagueRun
 from agilepe.rl.run import TrainRun
 
 REGIMES = ("sp", "fsp", "pfsp")
@@ -69,15 +68,7 @@ def main() -> None:
         print(f"{regime}: training in {path}", file=sys.stderr, flush=True)
         run.train()
         seconds = time.perf_counter() - start
-        cfg, pools = load_pools(path)
-        env = PursuitEvasion(cfg.train.env)
-        cross = payoff_matrix(
-            env,
-            pools,
-            args.episodes,
-            scripted_pursuer=cfg.train.pursuer_opponent,
-            scripted_evader=cfg.train.evader_opponent,
-        )
+        _, env, pools, cross = crosseval_league(path, args.episodes)
         results[regime] = {
             "seconds_this_call": seconds,
             "frames_per_role": run.sides["pursuer"].frames,

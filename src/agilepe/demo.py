@@ -35,13 +35,12 @@ preset's 4 M-frame curriculum), then 3 PFSP rounds of 0.5 to 1 M frames per role
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """Train (or continue) the demo league, then report, cross-evaluate and draw a replay."""
-    from agilepe.env import PursuitEvasion
     from agilepe.eval.commands import write_replay
-    from agilepe.eval.crosseval import payoff_matrix, write_outputs
+    from agilepe.eval.crosseval import write_outputs
     from agilepe.eval.match import play
-    from agilepe.league.commands import load_league_config, run_league
+    from agilepe.league.commands import crosseval_league, load_league_config, run_league
     from agilepe.league.report import payoff_markdown, report_markdown
-    from agilepe.league.run import CONFIG_FILE, LeagueRun, load_pools
+    from agilepe.league.run import CONFIG_FILE, LeagueRun
 
     if args.episodes < 1:  # checked before the training it would otherwise follow
         raise ConfigError(f"--episodes = {args.episodes}: must be at least 1")
@@ -61,17 +60,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if not run.done:
         run_league(run, quiet=args.quiet)
     report = report_markdown(out)
-    cfg, pools = load_pools(out)
-    env = PursuitEvasion(cfg.train.env)
     print(f"cross-evaluating over {args.episodes} episodes per pair…", file=sys.stderr)
-    cross = payoff_matrix(
-        env,
-        pools,
-        args.episodes,
-        args.seed,
-        scripted_pursuer=cfg.train.pursuer_opponent,
-        scripted_evader=cfg.train.evader_opponent,
-    )
+    cfg, env, pools, cross = crosseval_league(out, args.episodes, args.seed)
     title = f"{cfg.regime.upper()} demo league: pursuer in-FOV rate"
     files = write_outputs(cross, out, title)
     (pp, ppool), (ep, epool) = pools["pursuer"], pools["evader"]

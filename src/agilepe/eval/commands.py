@@ -133,9 +133,8 @@ def write_replay(path: str | Path, env: PursuitEvasion, result: dict) -> Path:
     """PNG of the trajectories a `play(..., record=k)` result holds, one row per episode."""
     from agilepe.viz.replay import plot_replay
 
-    titles = []
-    for i in range(len(result["trajectory"]["lengths"])):
-        r = result
+    r, titles = result, []
+    for i in range(len(r["trajectory"]["lengths"])):
         end = "captured" if r["capture"][i] else "out of bounds" if r["out_of_bounds"][i] else ""
         secs = r["length"][i] * env.cfg.sim.control_dt
         titles.append(f"episode {i}: in-FOV {r['in_fov_rate'][i]:.2f}, {secs:.1f} s {end}".strip())

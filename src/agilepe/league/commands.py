@@ -72,18 +72,17 @@ def run_league(run, quiet: bool = False) -> None:
     )
     # Frames summed over both roles: the warm-up's budget, then every round's.
     total = 2 * (cfg.train.frames + cfg.rounds * cfg.round_frames)
-    seen: dict[tuple[str, str], int] = {}
+    frames: dict[str, dict[str, int]] = {"warm-up": {}, "league": {}}
     with Progress(*cols, console=console) as bar:
         task = bar.add_task("warm-up", total=total, frames="0", fov="—")
 
         def tick(row: dict) -> None:
             league = bool(run.sides)
-            for role in ("pursuer", "evader"):
-                if f"{role}/frames" in row:
-                    seen[("league" if league else "warmup", role)] = row[f"{role}/frames"]
-            warm = sum(v for (k, _), v in seen.items() if k == "warmup")
-            done = sum(v for (k, _), v in seen.items() if k == "league")
-            done += 2 * cfg.train.frames if league else warm
+            latest = frames["league" if league else "warm-up"]
+            latest.update(
+                {r: row[f"{r}/frames"] for r in ("pursuer", "evader") if f"{r}/frames" in row}
+            )
+            done = 2 * cfg.train.frames + sum(latest.values()) if league else sum(latest.values())
             fov = row.get("pursuer/step_in_fov", row.get("evader/step_in_fov", float("nan")))
             phase = f"round {run.round + 1}/{cfg.rounds}" if league else "warm-up"
             bar.update(
@@ -98,25 +97,35 @@ def run_league(run, quiet: bool = False) -> None:
         bar.update(task, completed=total)
 
 
-def cmd_crosseval(args: argparse.Namespace) -> int:
-    """Every archived pursuer vs every archived evader (+ scripts): payoff JSON, CSV, PNG."""
+def crosseval_league(run_dir, episodes: int, seed: int = 0, randomization: float = 0.0):
+    """(config, env, pools, payoff) of a league's latest pools, with its scripted opponents as
+    the extra row (the warm-up's scripted pursuer) and column (its scripted evader)."""
     from agilepe.env import PursuitEvasion
-    from agilepe.eval.crosseval import payoff_matrix, write_outputs
+    from agilepe.eval.crosseval import payoff_matrix
     from agilepe.league.run import load_pools
 
-    if args.episodes < 1:
-        raise ConfigError(f"--episodes = {args.episodes}: must be at least 1")
-    cfg, pools = load_pools(args.run)
+    if episodes < 1:
+        raise ConfigError(f"--episodes = {episodes}: must be at least 1")
+    cfg, pools = load_pools(run_dir)
     env = PursuitEvasion(cfg.train.env)
     result = payoff_matrix(
         env,
         pools,
-        args.episodes,
-        args.seed,
+        episodes,
+        seed,
         scripted_pursuer=cfg.train.pursuer_opponent,
         scripted_evader=cfg.train.evader_opponent,
-        randomization=1.0 if args.randomize else 0.0,
+        randomization=randomization,
     )
+    return cfg, env, pools, result
+
+
+def cmd_crosseval(args: argparse.Namespace) -> int:
+    """Every archived pursuer vs every archived evader (+ scripts): payoff JSON, CSV, PNG."""
+    from agilepe.eval.crosseval import write_outputs
+
+    randomization = 1.0 if args.randomize else 0.0
+    cfg, _, _, result = crosseval_league(args.run, args.episodes, args.seed, randomization)
     out = Path(args.out or args.run)
     paths = write_outputs(result, out, f"{cfg.regime.upper()} cross-evaluation (pursuer in-FOV)")
     if args.json:

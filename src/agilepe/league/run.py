@@ -275,8 +275,9 @@ class LeagueRun:
 
     def step(self) -> dict:
         """One iteration of both learners; returns the logged row."""
+        cur = self.values()
         if self.joint is not None:
-            self.joint_carry, metrics = self.joint.iteration(self.joint_carry, self.values())
+            self.joint_carry, metrics = self.joint.iteration(self.joint_carry, cur)
             metrics = jax.device_get(metrics)
             row = {}
             for role in ROLES:
@@ -286,7 +287,7 @@ class LeagueRun:
         for role in ROLES:
             side = self.sides[role]
             side.carry, metrics = side.trainer.iteration(
-                side.carry, self.values(), self.opponent_params(role)
+                side.carry, cur, self.opponent_params(role)
             )
             row.update(self._record(role, jax.device_get(metrics), side.trainer.ppo))
         return row

@@ -28,11 +28,10 @@ from agilepe.rl.policy import action_offset
 from agilepe.rl.train import (
     Curriculum,
     apply_curriculum,
-    close_sample,
+    finish_sample,
     learn,
     policy_step,
     step_stats,
-    transition,
 )
 
 ROLES = ("pursuer", "evader")
@@ -86,17 +85,20 @@ class JointTrainer:
             # The keys of Trainer's step (learner, opponent, reset, memory): the pursuer's half of
             # a joint iteration is exactly a single-learner iteration against a sampling evader.
             k_p, k_e, k_r, _ = jax.random.split(key, 4)
+            gs = jax.vmap(env.global_state)(state)
             acts, samples = {}, {}
             for role, k in zip(ROLES, (k_p, k_e), strict=True):
                 acts[role], samples[role] = policy_step(
-                    env, role, trains[role], net, cfg, k, obs_t, state
+                    env, role, trains[role], net, cfg, k, obs_t, gs
                 )
             actions = jnp.concatenate([acts["pursuer"] + offset, acts["evader"] + offset], 1)
             stepped, reward, done, info = jax.vmap(env.advance)(state, actions)
+            gs_next = jax.vmap(env.global_state)(stepped)
             stats = {}
             for role in ROLES:
-                s = close_sample(env, role, trains[role], net, cfg, samples[role], stepped)
-                samples[role] = {**s, **transition(env, role, reward, done, info)}
+                samples[role] = finish_sample(
+                    env, role, trains[role], net, cfg, samples[role], gs_next, reward, done, info
+                )
                 stats[role] = step_stats(env, role, done, info)
             state = reset_finished(env, k_r, stepped, done)
             obs = jax.vmap(env.observe)(state)

@@ -87,7 +87,8 @@ class Trainer:
         def step(c, key):
             obs_t, state, memory = c
             k_a, k_o, k_r, k_m = jax.random.split(key, 4)
-            action, sample = policy_step(env, self.role, ts, self.net, self.ppo, k_a, obs_t, state)
+            gs = jax.vmap(env.global_state)(state)
+            action, sample = policy_step(env, self.role, ts, self.net, self.ppo, k_a, obs_t, gs)
             a_opp, memory = self.opponent.act(
                 opp_params, env, k_o, obs_t, state, memory, cur.opponent_speed
             )
@@ -97,8 +98,10 @@ class Trainer:
             else:
                 actions = jnp.concatenate([a_opp, mine], axis=1)
             stepped, reward, done, info = jax.vmap(env.advance)(state, actions)
-            sample = close_sample(env, self.role, ts, self.net, self.ppo, sample, stepped)
-            sample.update(transition(env, self.role, reward, done, info))
+            gs_next = jax.vmap(env.global_state)(stepped)
+            sample = finish_sample(
+                env, self.role, ts, self.net, self.ppo, sample, gs_next, reward, done, info
+            )
             state = reset_finished(env, k_r, stepped, done)
             # Which pool member each arena faced (a PoolOpponent's memory), for win rates.
             opp_index = memory["index"] if isinstance(memory, dict) and "index" in memory else None
@@ -148,11 +151,12 @@ def policy_step(
     cfg: PPOConfig,
     key: Array,
     obs: Array,
-    state: EnvState,
+    global_states: Array,
 ) -> tuple[Array, dict]:
-    """A learner's sampled action (B, team, 4) and the sample fields known before the step."""
+    """A learner's sampled action (B, team, 4) and the sample fields known before the step,
+    from the arenas' observations and global states (B, A, ·)."""
     team = env.team(role)
-    critic_in = jax.vmap(env.global_state)(state)[:, team.start : team.stop]
+    critic_in = global_states[:, team.start : team.stop]
     action, logp = ppo.act(ts, key, obs[:, team.start : team.stop], net, cfg)
     v_batch, v_raw = ppo.predict_values(ts, critic_in, net, cfg)
     sample = {
@@ -166,30 +170,29 @@ def policy_step(
     return action, sample
 
 
-def close_sample(
+def finish_sample(
     env: PursuitEvasion,
     role: str,
     ts: ppo.TrainState,
     net: NetworkConfig,
     cfg: PPOConfig,
     sample: dict,
-    stepped: EnvState,
+    next_global_states: Array,
+    reward: Array,
+    done: Array,
+    info: dict,
 ) -> dict:
-    """Add the bootstrap value of the true next state (before a finished arena is reset).
+    """Complete a role's sample after the step: rewards, end flags (B, team) and the bootstrap
+    value of the true next state (its global states before a finished arena is reset).
 
-    It bootstraps a time-out; a termination is not bootstrapped (GAE masks it).
+    The bootstrap serves a time-out; a termination is not bootstrapped (GAE masks it).
     """
     team = env.team(role)
-    final_in = jax.vmap(env.global_state)(stepped)[:, team.start : team.stop]
-    _, v_next = ppo.predict_values(ts, final_in, net, cfg)
-    return {**sample, "bootstrap": v_next}
-
-
-def transition(env: PursuitEvasion, role: str, reward: Array, done: Array, info: dict) -> dict:
-    """A role's rewards and end flags of one batched step, per agent (B, team)."""
-    team = env.team(role)
     k = team.stop - team.start
+    _, v_next = ppo.predict_values(ts, next_global_states[:, team.start : team.stop], net, cfg)
     return {
+        **sample,
+        "bootstrap": v_next,
         "reward": reward[:, team.start : team.stop],
         "terminated": jnp.repeat(info["terminated"][:, None], k, 1),
         "done": jnp.repeat(done[:, None], k, 1),
