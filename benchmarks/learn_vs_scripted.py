@@ -27,10 +27,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from agilepe.control.registry import names, resolve
 from agilepe.env import PursuitEvasion
 from agilepe.eval.match import play
 from agilepe.eval.table import summarize
+from agilepe.policies.scripted import names, resolve
 from agilepe.rl.config_train import load_config
 from agilepe.rl.run import TrainRun, load_learned
 

@@ -20,10 +20,11 @@ import time
 import jax
 import jax.numpy as jnp
 
-from agilepe.control.registry import resolve
 from agilepe.env import PursuitEvasion
+from agilepe.policies.scripted import resolve
 from agilepe.rl.config_train import load_config
-from agilepe.rl.train import Curriculum, Trainer
+from agilepe.rl.learner import IterationValues
+from agilepe.rl.train import Trainer
 
 
 def matmul_peak(sizes=(512, 1024, 2048, 4096), repeats: int = 5) -> dict:
@@ -66,7 +67,7 @@ def measure(preset: str, iterations: int, peak: float) -> dict:
     trainer = Trainer(env, "pursuer", resolve("scripted:flee"), cfg.net, cfg.ppo, 1000)
     carry = trainer.init(jax.random.PRNGKey(0))
     f = jnp.float32
-    cur = Curriculum(f(jnp.pi), f(1.0), f(1.0), f(cfg.env.reward.smooth), f(1.0))
+    cur = IterationValues(f(jnp.pi), f(1.0), f(1.0), f(cfg.env.reward.smooth), f(1.0))
     t0 = time.perf_counter()
     carry, m = trainer.iteration(carry, cur)
     jax.block_until_ready(m)

@@ -7,15 +7,17 @@ import numpy as np
 import pytest
 
 from agilepe.env import EnvConfig, PursuitEvasion
+from agilepe.policies.learned import LearnedPolicy, policy_params
+from agilepe.policies.networks import NetworkConfig
 from agilepe.rl import ppo
-from agilepe.rl.config import NetworkConfig, PPOConfig
+from agilepe.rl.config import PPOConfig
 from agilepe.rl.joint import JointTrainer
-from agilepe.rl.policy import LearnedPolicy, policy_params
-from agilepe.rl.train import Carry, Curriculum, Trainer
+from agilepe.rl.learner import IterationValues
+from agilepe.rl.train import Carry, Trainer
 
 NET = NetworkConfig(actor_hidden=(16,), critic_hidden=(16,))
 PPO = PPOConfig(num_envs=8, num_steps=8, minibatches=2, epochs=2)
-CUR = Curriculum(*(np.float32(x) for x in (1.2, 0.5, 1.0, 0.05, 1.0)))
+CUR = IterationValues(*(np.float32(x) for x in (1.2, 0.5, 1.0, 0.05, 1.0)))
 
 
 @pytest.fixture(scope="module")

@@ -18,12 +18,12 @@ from agilepe.league import (
     LeagueConfig,
     Pool,
     WinRates,
-    gather,
     outcome,
     priority,
     sample_opponents,
     sampling_probs,
 )
+from agilepe.policies.pool import gather
 
 # ---------------------------------------------------------------- config, priority, sampling
 

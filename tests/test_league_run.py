@@ -11,20 +11,22 @@ import numpy as np
 import pytest
 
 from agilepe.cli import main
-from agilepe.control.registry import resolve
 from agilepe.env import EnvConfig, PursuitEvasion
 from agilepe.eval.crosseval import payoff_matrix, payoff_of_policies
 from agilepe.eval.table import scripted_table
 from agilepe.league.commands import load_league_config
 from agilepe.league.matchmaking import WinRates
-from agilepe.league.opponent import MixedOpponent, PoolOpponent
 from agilepe.league.pool import Pool
 from agilepe.league.run import LeagueRun, Side, load_pools, read_rounds
+from agilepe.policies.learned import LearnedPolicy, policy_params
+from agilepe.policies.networks import NetworkConfig
+from agilepe.policies.pool import MixedOpponent, PoolOpponent
+from agilepe.policies.scripted import resolve
 from agilepe.rl import ppo
-from agilepe.rl.config import NetworkConfig, PPOConfig
+from agilepe.rl.config import PPOConfig
 from agilepe.rl.curriculum import Plateau
-from agilepe.rl.policy import LearnedPolicy, policy_params
-from agilepe.rl.train import Curriculum, Trainer
+from agilepe.rl.learner import IterationValues
+from agilepe.rl.train import Trainer
 
 NET = NetworkConfig(actor_hidden=(16,), critic_hidden=(16,))
 PPO = PPOConfig(num_envs=8, num_steps=8, minibatches=2, epochs=1)
@@ -106,7 +108,7 @@ def test_frozen_opponent_reaches_the_learner_only_through_the_environment(env):
     opp = PoolOpponent(LearnedPolicy("evader", NET, PPO, deterministic=True))
     trainer = Trainer(env, "pursuer", opp, NET, PPO, 10)
     carry = trainer.init(jax.random.PRNGKey(0))
-    cur = Curriculum(*(jnp.float32(x) for x in (np.pi, 0.0, 1.0, 0.05)))
+    cur = IterationValues(*(jnp.float32(x) for x in (np.pi, 0.0, 1.0, 0.05)))
 
     def learner_after(bias):
         pool = Pool.create(member(env, jax.random.PRNGKey(5), bias), 2)
@@ -176,7 +178,11 @@ def test_fsp_draws_uniformly_from_the_archived_pool(fsp_run):
     cfg, path = fsp_run
     run = LeagueRun.resume(path)
     assert run.done and run.pools["evader"].size == 3
-    probs = np.asarray(run.opponent_params("pursuer")["probs"])
+    probs = np.asarray(
+        run.strategy.opponent_params(
+            "pursuer", run.pools["evader"], run.sides["pursuer"].win_rates
+        )["probs"]
+    )
     np.testing.assert_allclose(probs[:3], 1 / 3)
     assert np.all(probs[3:] == 0)
     meta = run.pools["pursuer"].members()
@@ -258,8 +264,7 @@ def test_scripted_episodes_stay_out_of_the_win_rates(tmp_path):
     cfg = load_league_config("quick", "pfsp", [*TINY, "league.scripted_share=0.5"])
     run = LeagueRun(cfg, tmp_path)
     run.sides = {
-        r: Side(r, None, None, WinRates(cfg.league, r), Plateau(5, 0.01, 1))
-        for r in ("pursuer", "evader")
+        r: Side(r, WinRates(cfg.league, r), Plateau(5, 0.01, 1)) for r in ("pursuer", "evader")
     }
     run.pools = {r: SimpleNamespace(size=2) for r in ("pursuer", "evader")}
     for side in run.sides.values():
@@ -271,6 +276,6 @@ def test_scripted_episodes_stay_out_of_the_win_rates(tmp_path):
         "opponent": np.array([[-1, 1, -1, 0]]),
     }
     metrics = {"policy_loss": 0.0, "value_loss": 0.0, "step_in_fov": 0.5, "episodes_detail": detail}
-    row = run._record("pursuer", metrics, PPOConfig(num_envs=4, num_steps=1, minibatches=1))
+    row = run._record("pursuer", metrics)
     np.testing.assert_array_equal(run.sides["pursuer"].win_rates.played, [0, 1])
     assert row["pursuer/episode_outcome"] == pytest.approx(2 / 3)  # all finished episodes

@@ -11,22 +11,24 @@ import pytest
 import scipy.stats
 
 from agilepe.config import ConfigError, field_docs, from_dict
-from agilepe.rl import (
-    Batch,
+from agilepe.policies.networks import (
     NetworkConfig,
-    PPOConfig,
-    RunningStats,
-    act,
     actor_dist,
     critic_value,
-    entropy_bonus,
-    explained_variance,
-    gae,
     gaussian_entropy,
     gaussian_log_prob,
     gaussian_sample,
     init_actor,
     init_critic,
+)
+from agilepe.policies.normalize import RunningStats
+from agilepe.rl import (
+    Batch,
+    PPOConfig,
+    act,
+    entropy_bonus,
+    explained_variance,
+    gae,
     init_train_state,
     make_optimizer,
     make_schedule,

@@ -8,19 +8,18 @@ import numpy as np
 import pytest
 
 from agilepe.config import ConfigError
-from agilepe.control import registry
-from agilepe.control.registry import resolve
 from agilepe.control.scripted import ScriptConfig
 from agilepe.env import EnvConfig, PursuitEvasion
 from agilepe.eval.match import play
+from agilepe.policies.scripted import names, resolve
 from agilepe.sim import quaternion as Q
 
 ENV = PursuitEvasion(EnvConfig())
 
 
 def test_registry_names_roles_and_errors():
-    assert set(registry.names("pursuer")) == {"scripted:pursuit", "scripted:pn", "scripted:tracker"}
-    assert len(registry.names("evader")) == 6
+    assert set(names("pursuer")) == {"scripted:pursuit", "scripted:pn", "scripted:tracker"}
+    assert len(names("evader")) == 6
     p = resolve("scripted:flee:omniscient")
     assert (p.name, p.role, p.perception, p.label) == (
         "flee",
@@ -67,10 +66,10 @@ def test_flee_opens_the_distance_from_a_slow_pursuer():
     assert np.mean(d_h[:, t3]) < np.mean(d_h[:, 0])
 
 
-@pytest.mark.parametrize("pursuer", registry.names("pursuer"))
+@pytest.mark.parametrize("pursuer", names("pursuer"))
 def test_no_scripted_evader_leaves_the_arena(pursuer):
     """100 full 20 s episodes per pair, full domain randomization (the env default)."""
-    for evader in registry.names("evader"):
+    for evader in names("evader"):
         r = play(ENV, resolve(pursuer), resolve(evader), jax.random.PRNGKey(11), 100)
         assert r["length"].min() >= 1
         assert not np.any(r["evader_oob"]), (pursuer, evader, np.flatnonzero(r["evader_oob"]))
@@ -117,7 +116,7 @@ def _pursuer_actions(policy, evader_drift, steps=30):
     return np.stack(out)
 
 
-@pytest.mark.parametrize("name", registry.names("pursuer"))
+@pytest.mark.parametrize("name", names("pursuer"))
 def test_limited_perception_ignores_hidden_opponents(name):
     limited = resolve(name)
     a = _pursuer_actions(limited, jnp.array([0.0, 0.0, 0.0]))

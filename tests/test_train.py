@@ -5,10 +5,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from agilepe.control.registry import resolve
 from agilepe.env import EnvConfig, PursuitEvasion
-from agilepe.rl.config import NetworkConfig, PPOConfig
-from agilepe.rl.train import Curriculum, Trainer
+from agilepe.policies.networks import NetworkConfig
+from agilepe.policies.scripted import resolve
+from agilepe.rl.config import PPOConfig
+from agilepe.rl.learner import IterationValues
+from agilepe.rl.train import Trainer
 
 ENV = PursuitEvasion(EnvConfig(episode_steps=50))
 NET = NetworkConfig(actor_hidden=(32, 32), critic_hidden=(32, 32))
@@ -17,7 +19,7 @@ PPO = PPOConfig(num_envs=8, num_steps=16, epochs=2, minibatches=2)
 
 def _cur(fov=np.pi, strength=0.0, speed=1.0, smooth=0.05):
     f = jnp.float32
-    return Curriculum(f(fov), f(strength), f(speed), f(smooth))
+    return IterationValues(f(fov), f(strength), f(speed), f(smooth))
 
 
 def _run(trainer, iterations, seed=0, curricula=None):

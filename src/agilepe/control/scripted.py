@@ -2,7 +2,7 @@
 
 Every behaviour produces a desired velocity or acceleration and a heading; one flight layer
 (:func:`fly`) adds wall, floor, ceiling and obstacle repulsion, an integral on the vertical
-velocity error, and the geometric controller. The registry in :mod:`agilepe.control.registry`
+velocity error, and the geometric controller. The registry in :mod:`agilepe.policies.scripted`
 names them ``scripted:<name>`` for configs and the command line.
 """
 

@@ -9,8 +9,10 @@ from agilepe.env.pursuit_evasion import (
     batch_step,
 )
 from agilepe.env.reward import TERMS, RewardWeights
+from agilepe.env.roles import ROLES, Role, other
 
 __all__ = [
+    "ROLES",
     "TERMS",
     "EnvConfig",
     "EnvParams",
@@ -18,6 +20,8 @@ __all__ = [
     "PursuitEvasion",
     "RewardConfig",
     "RewardWeights",
+    "Role",
     "batch_reset",
     "batch_step",
+    "other",
 ]

@@ -24,6 +24,7 @@ from pettingzoo import ParallelEnv
 
 from agilepe.env.config import EnvConfig
 from agilepe.env.pursuit_evasion import PursuitEvasion, batch_reset, batch_step
+from agilepe.env.roles import check_role
 from agilepe.sim import hover_action
 
 Opponent = Callable[[Array, Array], Array]
@@ -165,8 +166,7 @@ class PursuitEvasionVectorEnv(VectorEnv):
         seed: int = 0,
     ) -> None:
         """Build `num_envs` arenas of `cfg` with the learner as `role` ("pursuer" or "evader")."""
-        if role not in ("pursuer", "evader"):
-            raise ValueError(f"role must be 'pursuer' or 'evader', got {role!r}")
+        check_role(role)
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         self.env = PursuitEvasion(cfg)

@@ -26,6 +26,7 @@ from agilepe import sim
 from agilepe.env import arena, observation, reward
 from agilepe.env.config import EnvConfig
 from agilepe.env.reward import RewardWeights
+from agilepe.env.roles import check_role
 from agilepe.env.visibility import cone_cosine, segment_blocked, within
 from agilepe.sim import quaternion as Q
 from agilepe.sim import randomization
@@ -124,9 +125,8 @@ class PursuitEvasion:
 
     def team(self, role: str) -> range:
         """Agent indices of a role: pursuers first, then evaders."""
-        if role not in ("pursuer", "evader"):
-            raise ValueError(f"role = {role!r} must be 'pursuer' or 'evader'")
         n = self.num_pursuers
+        check_role(role)
         return range(n) if role == "pursuer" else range(n, self.num_agents)
 
     # ----- runtime parameters -------------------------------------------------------------

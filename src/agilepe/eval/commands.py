@@ -10,8 +10,8 @@ import jax
 import numpy as np
 
 from agilepe.config import ConfigError, load_yaml, override
-from agilepe.control.registry import REGISTRY, names, resolve
 from agilepe.env import EnvConfig, PursuitEvasion
+from agilepe.policies.scripted import REGISTRY, names, resolve
 
 
 def env_from_args(args: argparse.Namespace) -> PursuitEvasion:
@@ -65,12 +65,31 @@ def cmd_list_opponents(args: argparse.Namespace) -> int:
     return 0
 
 
+def play_args(args: argparse.Namespace, env: PursuitEvasion, record: int = 0) -> dict:
+    """The match the command line names: --pursuer vs --evader, --episodes, --seed, --randomize."""
+    from agilepe.eval.match import play
+
+    pursuer, p_params = load_policy(args.pursuer, "pursuer", env)
+    evader, e_params = load_policy(args.evader, "evader", env)
+    params = env.default_params().replace(randomization=np.float32(1.0 if args.randomize else 0.0))
+    return play(
+        env,
+        pursuer,
+        evader,
+        jax.random.PRNGKey(args.seed),
+        args.episodes,
+        pursuer_params=p_params,
+        evader_params=e_params,
+        env_params=params,
+        record=record,
+    )
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     """Play one pursuer against one evader, or (--table) every scripted pair."""
     from rich.console import Console
     from rich.progress import Progress
 
-    from agilepe.eval.match import play
     from agilepe.eval.table import markdown, scripted_table, summarize
 
     if args.episodes < 1:
@@ -94,20 +113,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         else:
             print(markdown(rows))
         return 0
-    pursuer, p_params = load_policy(args.pursuer, "pursuer", env)
-    evader, e_params = load_policy(args.evader, "evader", env)
-    params = env.default_params().replace(randomization=strength)
     with console.status(f"{args.episodes} episodes: {args.pursuer} vs {args.evader}…"):
-        r = play(
-            env,
-            pursuer,
-            evader,
-            jax.random.PRNGKey(args.seed),
-            args.episodes,
-            pursuer_params=p_params,
-            evader_params=e_params,
-            env_params=params,
-        )
+        r = play_args(args, env)
     row = {"pursuer": args.pursuer, "evader": args.evader, **summarize(r, env.cfg.sim.control_dt)}
     if args.json:
         print(json.dumps(row))
@@ -155,25 +162,10 @@ def write_replay(path: str | Path, env: PursuitEvasion, result: dict) -> Path:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """Play a few episodes and draw them (top and side views) into a PNG."""
-    from agilepe.eval.match import play
-
     if not 1 <= args.episodes <= 16:
         raise ConfigError(f"--episodes = {args.episodes} must be in [1, 16] (one row each)")
     env = env_from_args(args)
-    pursuer, p_params = load_policy(args.pursuer, "pursuer", env)
-    evader, e_params = load_policy(args.evader, "evader", env)
-    params = env.default_params().replace(randomization=np.float32(1.0 if args.randomize else 0.0))
-    r = play(
-        env,
-        pursuer,
-        evader,
-        jax.random.PRNGKey(args.seed),
-        args.episodes,
-        pursuer_params=p_params,
-        evader_params=e_params,
-        env_params=params,
-        record=args.episodes,
-    )
+    r = play_args(args, env, record=args.episodes)
     path = write_replay(args.out, env, r)
     print(f"{args.pursuer} (red) vs {args.evader} (blue): {args.episodes} episodes → {path}")
     return 0

@@ -17,11 +17,11 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from agilepe.control.registry import resolve
 from agilepe.env import PursuitEvasion
 from agilepe.eval.match import play
 from agilepe.eval.nash import solve_zero_sum
-from agilepe.league.opponent import PoolOpponent
+from agilepe.policies.pool import PoolOpponent
+from agilepe.policies.scripted import resolve
 
 
 def _mean_by(values: np.ndarray, groups: np.ndarray, n: int) -> np.ndarray:

@@ -1,9 +1,10 @@
 """Matches: a pursuer policy against an evader policy, one full episode per arena, batched.
 
-A policy is anything with the scripted-policy interface (`agents`, `init`, `act`; see
-:mod:`agilepe.control.registry`); learned policies implement the same one. Every arena plays
-exactly one episode from its own reset: no auto-reset, so no episode is cut short or counted
-twice, and the per-episode numbers are independent samples for confidence intervals.
+Both sides are :class:`~agilepe.policies.base.Policy` objects (scripted, learned, pool
+members, or any new kind), their weights passed as `pursuer_params` / `evader_params`. Every
+arena plays exactly one episode from its own reset: no auto-reset, so no episode is cut short
+or counted twice, and the per-episode numbers are independent samples for confidence
+intervals.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 from jax import Array
 
 from agilepe.env.pursuit_evasion import EnvParams, PursuitEvasion, select_arenas
+from agilepe.policies.base import Policy
 
 METRICS = ("in_fov_rate", "capture", "out_of_bounds", "mean_distance", "smoothness", "length")
 """Per-episode results `play` returns (plus pursuer_oob, evader_oob, collision)."""
@@ -23,8 +25,8 @@ METRICS = ("in_fov_rate", "capture", "out_of_bounds", "mean_distance", "smoothne
 
 def play(
     env: PursuitEvasion,
-    pursuer,
-    evader,
+    pursuer: Policy,
+    evader: Policy,
     key: Array,
     episodes: int,
     *,

@@ -7,10 +7,10 @@ from collections.abc import Callable, Sequence
 import jax
 import numpy as np
 
-from agilepe.control.registry import names, resolve
 from agilepe.env.pursuit_evasion import PursuitEvasion
 from agilepe.eval.match import play
 from agilepe.eval.stats import mean_ci, wilson
+from agilepe.policies.scripted import names, resolve
 
 
 def summarize(result: dict[str, np.ndarray], control_dt: float) -> dict[str, float]:

@@ -1,7 +1,6 @@
 """League: opponent pools, win-rate bookkeeping and (prioritized) fictitious self-play sampling."""
 
 from agilepe.league.matchmaking import (
-    ROLES,
     LeagueConfig,
     WinRates,
     outcome,
@@ -9,14 +8,12 @@ from agilepe.league.matchmaking import (
     sample_opponents,
     sampling_probs,
 )
-from agilepe.league.pool import Pool, gather
+from agilepe.league.pool import Pool
 
 __all__ = [
-    "ROLES",
     "LeagueConfig",
     "Pool",
     "WinRates",
-    "gather",
     "outcome",
     "priority",
     "sample_opponents",

@@ -16,7 +16,7 @@ from agilepe.rl.config_train import PRESETS_DIR, _merge, presets
 
 def load_league_config(preset: str, regime: str | None = None, sets: list[str] | None = None):
     """The league preset over the train preset of the same name, then overrides; validated."""
-    from agilepe.league.run import SelfPlayConfig
+    from agilepe.league.config import SelfPlayConfig
 
     if preset not in presets():
         raise ConfigError(f"unknown preset {preset!r}: choose one of {', '.join(presets())}")

@@ -17,9 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agilepe.config import Validated, bounded, choice
-
-ROLES = ("pursuer", "evader")
-"""The two learner roles; member indices always refer to the opposite role's pool."""
+from agilepe.env.roles import ROLES
 
 
 @dataclass(frozen=True)

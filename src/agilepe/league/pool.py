@@ -22,20 +22,14 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from agilepe.policies.pool import gather
+
 PyTree = Any
 
 METADATA_KEYS = ("name", "iteration", "frames", "curriculum", "parent")
 """Metadata a trainer records per member: its name (unique in the pool, required), training
 iteration and frames when archived, curriculum state dict, and the name of the policy it was
 copied from. Only `name` is enforced; values must be JSON-able for checkpoints."""
-
-
-def gather(pool_params: PyTree, index) -> PyTree:
-    """Member params at `index`: a scalar gives one policy, an (n,) array a stacked (n, …) batch.
-
-    JAX clamps out-of-range indices instead of failing, so pass indices < `Pool.size`.
-    """
-    return jax.tree.map(lambda p: p[index], pool_params)
 
 
 def _signature(tree: PyTree) -> tuple:

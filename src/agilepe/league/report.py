@@ -17,7 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from agilepe.config import ConfigError
+from agilepe.config import ConfigError, load_yaml
+from agilepe.league.config import SelfPlayConfig
+from agilepe.league.run import CONFIG_FILE, read_rounds
 
 CURVE_KEY = "pursuer/step_in_fov"
 FRAMES_KEY = "pursuer/frames"
@@ -35,8 +37,6 @@ def payoff_markdown(result: dict) -> str:
 def report_markdown(run_dir: str | Path) -> str:
     """The paper's per-iteration table: pursuer k vs the scripted evader, evader k vs the
     scripted pursuer (the scripted pursuer's in-FOV rate), with out-of-bounds shares."""
-    from agilepe.league.run import read_rounds
-
     rounds = read_rounds(run_dir)
     if not rounds:
         raise ConfigError(f"{run_dir}: no rounds.jsonl yet (the warm-up has not finished)")
@@ -158,9 +158,6 @@ def write_curves_png(curves: dict[str, dict], path: str | Path) -> Path:
 
 def full_report(run_dirs: list[str | Path], out: str | Path) -> tuple[str, list[Path]]:
     """(Markdown, written files): every run's table, then the seed curves of each regime."""
-    from agilepe.config import load_yaml
-    from agilepe.league.run import CONFIG_FILE, SelfPlayConfig
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     groups: dict[str, list[Path]] = {}

@@ -20,6 +20,9 @@
    round continues from the previous weights), and each is evaluated against the scripted
    opponent of the other role (`rounds.jsonl`, the paper's per-iteration table).
 
+The two arrangements are the strategies of :mod:`agilepe.league.strategy`; this loop, the
+pools, win rates, plateaus, evaluation and checkpoints are the same for every regime.
+
 A frozen opponent's samples never enter a learner's batch: each learner's `Trainer` batches
 its own role's agents only. Frames are counted per role (the samples in that role's batches):
 one SP frame feeds both learners, so at equal frames per role SP simulates half as much.
@@ -28,103 +31,41 @@ one SP frame feeds both learners, so at equal frames per role SP simulates half 
 from __future__ import annotations
 
 import json
-import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from agilepe.config import (
-    ConfigError,
-    Validated,
-    bounded,
-    choice,
-    dump_yaml,
-    from_dict,
-    nested,
-    to_dict,
-)
-from agilepe.control.registry import resolve
+from agilepe.config import ConfigError, dump_yaml, from_dict, load_yaml, to_dict
 from agilepe.env import PursuitEvasion
-from agilepe.league.matchmaking import LeagueConfig, WinRates, outcome, sampling_probs
-from agilepe.league.opponent import MixedOpponent, PoolOpponent
+from agilepe.env.roles import ROLES, Role, other
+from agilepe.eval.match import play
+from agilepe.eval.table import summarize
+from agilepe.league.config import SelfPlayConfig, warmup_config
+from agilepe.league.matchmaking import WinRates, outcome
 from agilepe.league.pool import Pool
+from agilepe.league.strategy import Strategy, strategy_for
+from agilepe.policies import LearnedPolicy, params_from_state, policy_params, resolve
 from agilepe.rl import checkpoint as C
 from agilepe.rl.checkpoint import atomic_write
-from agilepe.rl.config_train import TrainConfig
 from agilepe.rl.curriculum import Plateau
-from agilepe.rl.joint import JointTrainer
-from agilepe.rl.policy import LearnedPolicy, params_from_state, policy_params
+from agilepe.rl.learner import IterationValues
 from agilepe.rl.run import TrainRun, curriculum_end
 from agilepe.rl.runlog import RunLogger
-from agilepe.rl.train import Curriculum as Values
-from agilepe.rl.train import Trainer
 
-ROLES = ("pursuer", "evader")
 CONFIG_FILE = "league.yaml"
 ROUNDS_FILE = "rounds.jsonl"
 FORMAT = 1
 
 
-@dataclass(frozen=True)
-class SelfPlayConfig(Validated):
-    """A league run: regime, rounds and budgets, the warm-up's train config, matchmaking."""
-
-    regime: str = choice("pfsp", "sp", "fsp", "pfsp")
-    """Opponent selection: naive self-play, fictitious self-play, or prioritized FSP."""
-    rounds: int = bounded(6, 1, 10_000)
-    """League rounds after the warm-up; each archives one pursuer and one evader."""
-    round_frames: int = bounded(4_000_000, 1, 10**13)
-    """Most training frames of one round, per role."""
-    plateau_window: int = bounded(10, 1, 100_000)
-    """Iterations per window of the round-end plateau rule."""
-    plateau_tolerance: float = bounded(0.01, 0.0, 1.0)
-    """A round ends early when both learners' mean outcome improved by less than this."""
-    plateau_min_iterations: int = bounded(30, 0, 10**9)
-    """Iterations of a round before the plateau rule may end it."""
-    eval_episodes: int = bounded(128, 1, 100_000)
-    """Episodes of each archived policy against the scripted opponent (the per-round table)."""
-    checkpoint_every: int = bounded(50, 1, 10**9)
-    """Iterations between periodic checkpoints inside a round."""
-    train: TrainConfig = nested(TrainConfig)
-    """Env, networks, PPO, curriculum; the warm-up's budget (`frames`) and scripted opponents."""
-    league: LeagueConfig = nested(LeagueConfig)
-    """PFSP priority, win-rate estimator and pool capacity."""
-
-    def check(self) -> None:
-        """Cross-field rule: the arenas split into two halves that each fill the minibatches."""
-        ppo = self.train.ppo
-        if ppo.num_envs % 2 or (ppo.num_envs // 2 * ppo.num_steps) % ppo.minibatches:
-            raise ConfigError(
-                f"train.ppo.num_envs = {ppo.num_envs} must be even, and each half × num_steps "
-                f"must split into minibatches = {ppo.minibatches}"
-            )
-        if self.regime == "sp" and self.league.scripted_share > 0:
-            raise ConfigError(
-                "league.scripted_share applies to fsp and pfsp: naive SP's arenas all play the "
-                "two learners against each other"
-            )
-
-
-def warmup_config(cfg: SelfPlayConfig) -> TrainConfig:
-    """The warm-up's TrainConfig: both roles, alternating, no reward refinement."""
-    t = cfg.train
-    return replace(t, role="both", refine=replace(t.refine, enabled=False))
-
-
 @dataclass
 class Side:
-    """One learning role in the league."""
+    """One learning role's league bookkeeping (its trainer lives in the strategy)."""
 
-    role: str
-    trainer: Trainer | None
-    """Its own trainer on half the arenas (FSP, PFSP); None under SP's joint trainer."""
-    carry: Any
-    """Its trainer's carry; None under SP (the joint carry holds both train states)."""
+    role: Role
     win_rates: WinRates
+    """Its record against each member of the other role's pool."""
     plateau: Plateau
     frames: int = 0
     round_frames: int = 0
@@ -141,8 +82,7 @@ class LeagueRun:
         self.iteration = 0
         self.sides: dict[str, Side] = {}
         self.pools: dict[str, Pool] = {}
-        self.joint: JointTrainer | None = None
-        self.joint_carry: Any = None
+        self.strategy: Strategy = strategy_for(cfg, self.env)
 
     # ----- construction --------------------------------------------------------------------
 
@@ -159,8 +99,6 @@ class LeagueRun:
     @classmethod
     def resume(cls, run_dir: str | Path) -> LeagueRun:
         """Continue a league from its latest checkpoint (or its warm-up)."""
-        from agilepe.config import load_yaml
-
         run_dir = Path(run_dir)
         if not (run_dir / CONFIG_FILE).exists():
             raise ConfigError(f"--resume {run_dir}: no league there (no {CONFIG_FILE})")
@@ -169,44 +107,21 @@ class LeagueRun:
             run._restore()
         return run
 
-    def _policy(self, role: str) -> LearnedPolicy:
-        t = self.cfg.train
-        return LearnedPolicy(role, t.net, t.ppo, deterministic=False, label=role)
-
     def _build(self, warm_trains: dict) -> None:
-        """Trainers warm-started from the warm-up's train states: SP's joint trainer on every
-        arena, or one trainer per role on half the arenas each."""
-        t = self.cfg.train
-        key = jax.random.PRNGKey(t.seed + 1)
-        ppo_cfg = t.ppo if self.cfg.regime == "sp" else replace(t.ppo, num_envs=t.ppo.num_envs // 2)
-        iters = math.ceil(self.cfg.round_frames / (ppo_cfg.num_envs * ppo_cfg.num_steps))
-        if self.cfg.regime == "sp":
-            self.joint = JointTrainer(self.env, t.net, ppo_cfg, iters * self.cfg.rounds)
-            self.joint_carry = self.joint.init(key, warm_trains)
-        for i, role in enumerate(ROLES):
-            trainer = carry = None
-            if self.joint is None:
-                other = "evader" if role == "pursuer" else "pursuer"
-                opponent = PoolOpponent(self._policy(other))
-                if self.cfg.league.scripted_share > 0:
-                    spec = t.evader_opponent if role == "pursuer" else t.pursuer_opponent
-                    opponent = MixedOpponent(opponent, resolve(spec))
-                trainer = Trainer(self.env, role, opponent, t.net, ppo_cfg, iters * self.cfg.rounds)
-                carry = trainer.init(jax.random.fold_in(key, i))
-                carry = carry.replace(train=warm_trains[role])
+        """The strategy's trainers warm-started from the warm-up, fresh sides, seeded pools."""
+        self.strategy.build(jax.random.PRNGKey(self.cfg.train.seed + 1), warm_trains)
+        for role in ROLES:
             p = Plateau(
                 self.cfg.plateau_window, self.cfg.plateau_tolerance, self.cfg.plateau_min_iterations
             )
-            self.sides[role] = Side(role, trainer, carry, WinRates(self.cfg.league, role), p)
+            self.sides[role] = Side(role, WinRates(self.cfg.league, role), p)
         cap = self.cfg.league.pool_capacity
         for role in ROLES:
             self.pools[role] = Pool.create(policy_params(self.train_state(role)), cap)
 
-    def train_state(self, role: str):
+    def train_state(self, role: Role):
         """The current TrainState of `role`'s learner."""
-        if self.joint is not None:
-            return self.joint_carry.trains[role]
-        return self.sides[role].carry.train
+        return self.strategy.train_state(role)
 
     def _warmup(self, on_iteration=None) -> None:
         """Run (or finish) the warm-up, then seed both pools with its policies."""
@@ -217,38 +132,18 @@ class LeagueRun:
             warm = TrainRun.resume(wdir)
         if not warm.done:
             warm.train(on_iteration=on_iteration)
-        trains = {ln.role: ln.carry.train for ln in warm.learners}
-        self._build(trains)
+        self._build({ln.role: ln.carry.train for ln in warm.learners})
         for role in ROLES:
             self._archive(role, "iter0", parent="warmup")
         self._evaluate_round(0)
         self.save("round_000")
 
-    # ----- matchmaking -----------------------------------------------------------------------
-
-    def opponent_params(self, role: str) -> dict:
-        """The stacked pool members and draw probabilities a learner of `role` faces now
-        (FSP, PFSP; under SP the opponent is the other learner, in the same rollout)."""
-        other = "evader" if role == "pursuer" else "pursuer"
-        pool = self.pools[other]
-        probs = np.zeros(pool.capacity)
-        if self.cfg.regime == "fsp":
-            probs[: pool.size] = 1.0 / pool.size
-        else:
-            x, games = self.sides[role].win_rates.estimate()
-            probs[: pool.size] = sampling_probs(x, games, self.cfg.league)
-        return {
-            "pool": pool.params,
-            "probs": jnp.asarray(probs, jnp.float32),
-            "share": jnp.float32(self.cfg.league.scripted_share),
-        }
-
-    def _archive(self, role: str, name: str, parent: str) -> None:
+    def _archive(self, role: Role, name: str, parent: str) -> None:
         """Add the current `role` policy to its pool; the other side's win rates follow."""
         pool, side = self.pools[role], self.sides[role]
-        other = self.sides["evader" if role == "pursuer" else "pursuer"]
+        opp = self.sides[other(role)]
         if pool.next_eviction() is not None:
-            other.win_rates.remove_member(pool.next_eviction())
+            opp.win_rates.remove_member(pool.next_eviction())
         meta = {
             "name": name,
             "iteration": self.iteration,
@@ -257,47 +152,32 @@ class LeagueRun:
             "parent": parent,
         }
         pool.add(policy_params(self.train_state(role)), meta)
-        other.win_rates.add_member()
+        opp.win_rates.add_member()
 
     # ----- the loop --------------------------------------------------------------------------
 
-    def values(self) -> Values:
+    def values(self) -> IterationValues:
         """League iterations run at the curriculum's end: nominal FOV, full randomization."""
-        t, f32 = self.cfg.train, np.float32
-        end = curriculum_end(t)
-        return Values(
-            obs_half_angle=f32(end["obs_half_angle"]),
-            randomization=f32(end["randomization"]),
-            opponent_speed=f32(1.0),
-            smooth_weight=f32(t.env.reward.smooth),
-            spawn_scale=f32(end["spawn_scale"]),
+        t = self.cfg.train
+        return IterationValues.create(
+            {**curriculum_end(t), "opponent_speed": 1.0}, t.env.reward.smooth
         )
 
     def step(self) -> dict:
         """One iteration of both learners; returns the logged row."""
-        cur = self.values()
-        if self.joint is not None:
-            self.joint_carry, metrics = self.joint.iteration(self.joint_carry, cur)
-            metrics = jax.device_get(metrics)
-            row = {}
-            for role in ROLES:
-                row.update(self._record(role, metrics[role], self.joint.ppo))
-            return row
+        rates = {role: s.win_rates for role, s in self.sides.items()}
+        metrics = self.strategy.step(self.values(), self.pools, rates)
         row = {}
         for role in ROLES:
-            side = self.sides[role]
-            side.carry, metrics = side.trainer.iteration(
-                side.carry, cur, self.opponent_params(role)
-            )
-            row.update(self._record(role, jax.device_get(metrics), side.trainer.ppo))
+            row.update(self._record(role, metrics[role]))
         return row
 
-    def _record(self, role: str, metrics: dict, ppo_cfg) -> dict:
+    def _record(self, role: Role, metrics: dict) -> dict:
         """Fold one iteration's metrics into the side's counters, win rates and plateau."""
         side = self.sides[role]
         if not all(np.isfinite(metrics[k]) for k in ("policy_loss", "value_loss")):
             raise FloatingPointError(f"{role} diverged in round {self.round + 1}")
-        result = np.zeros((0,))  # SP keeps no win rates: its opponent is the other learner
+        result = np.zeros((0,))  # no per-episode detail: the opponent has no pool members
         if "episodes_detail" in metrics:
             detail = metrics.pop("episodes_detail")
             done = np.asarray(detail["done"], bool)
@@ -307,7 +187,7 @@ class LeagueRun:
             pooled = opp >= 0  # −1: an episode against the scripted opponent
             if pooled.any():
                 side.win_rates.update(opp[pooled], result[pooled])
-        n = ppo_cfg.num_envs * ppo_cfg.num_steps
+        n = self.strategy.frames_per_iteration
         side.frames += n
         side.round_frames += n
         # The per-step outcome proxy is always available; episodes finish only now and then.
@@ -318,10 +198,7 @@ class LeagueRun:
         row[f"{role}/frames"] = side.frames
         if result.size:  # omitted when no episode ended (never a NaN in the logs)
             row[f"{role}/episode_outcome"] = float(result.mean())
-        if self.cfg.regime != "sp":
-            x, _ = side.win_rates.estimate()
-            row[f"{role}/pool_size"] = self.pools["evader" if role == "pursuer" else "pursuer"].size
-            row[f"{role}/mean_win_rate"] = float(np.mean(x))
+        row.update(self.strategy.log_fields(role, self.pools, side.win_rates))
         return row
 
     def round_over(self) -> bool:
@@ -364,39 +241,27 @@ class LeagueRun:
     def _evaluate_round(self, r: int) -> None:
         """The newest pursuer vs the scripted evader and the newest evader vs the scripted
         pursuer (deterministic, nominal dynamics); appended to rounds.jsonl."""
-        from agilepe.eval.match import play
-        from agilepe.eval.table import summarize
-
         t = self.cfg.train
         env = self.env
         params = env.default_params().replace(randomization=np.float32(0.0))
         key = jax.random.PRNGKey(t.seed + 7)
         row: dict = {"round": r, "name": f"iter{r}", "iteration": self.iteration}
         for role in ROLES:
-            policy = replace(self._policy(role), deterministic=True)
+            policy = t.policy(role, deterministic=True, label=role)
             mine = policy_params(self.train_state(role))
-            spec = t.evader_opponent if role == "pursuer" else t.pursuer_opponent
+            spec = t.opponent_for(role)
             scripted = resolve(spec)
-            if role == "pursuer":
-                res = play(
-                    env,
-                    policy,
-                    scripted,
-                    key,
-                    self.cfg.eval_episodes,
-                    pursuer_params=mine,
-                    env_params=params,
-                )
-            else:
-                res = play(
-                    env,
-                    scripted,
-                    policy,
-                    key,
-                    self.cfg.eval_episodes,
-                    evader_params=mine,
-                    env_params=params,
-                )
+            players = {role: (policy, mine), other(role): (scripted, None)}
+            res = play(
+                env,
+                players["pursuer"][0],
+                players["evader"][0],
+                key,
+                self.cfg.eval_episodes,
+                pursuer_params=players["pursuer"][1],
+                evader_params=players["evader"][1],
+                env_params=params,
+            )
             row[role] = {"opponent": spec, **summarize(res, env.cfg.sim.control_dt)}
         path = self.run_dir / ROUNDS_FILE
         kept = [x for x in read_rounds(self.run_dir) if x["round"] < r]
@@ -405,8 +270,8 @@ class LeagueRun:
     # ----- checkpoints -----------------------------------------------------------------------
 
     def save(self, name: str, keep: int | None = None) -> Path:
-        """Both sides' carries, both pools, win rates, plateaus and progress."""
-        tree = {**self._carries(), "pools": {role: p.params for role, p in self.pools.items()}}
+        """The strategy's carries, both pools, win rates, plateaus and progress."""
+        tree = {**self.strategy.carries(), "pools": {r: p.params for r, p in self.pools.items()}}
         meta = {
             "format": FORMAT,
             "kind": "league",
@@ -426,12 +291,6 @@ class LeagueRun:
         }
         return C.save(self.run_dir, name, tree, meta, keep=keep)
 
-    def _carries(self) -> dict:
-        """What continues from one iteration to the next: the joint carry, or one per side."""
-        if self.joint is not None:
-            return {"joint": self.joint_carry}
-        return {role: s.carry for role, s in self.sides.items()}
-
     def _restore(self) -> None:
         _, meta = C.load(self.run_dir)
         if meta.get("kind") != "league" or meta.get("format") != FORMAT:
@@ -442,14 +301,11 @@ class LeagueRun:
         warm = TrainRun.resume(self.run_dir / "warmup")
         self._build({ln.role: ln.carry.train for ln in warm.learners})
         cap = self.cfg.league.pool_capacity
-        like = {**self._carries(), "pools": {role: p.params for role, p in self.pools.items()}}
-        tree, meta = C.load(self.run_dir, like=like)
-        if self.joint is not None:
-            self.joint_carry = tree["joint"]
+        pools = {role: p.params for role, p in self.pools.items()}
+        tree, meta = C.load(self.run_dir, like={**self.strategy.carries(), "pools": pools})
+        self.strategy.restore(tree)
         for role, s in self.sides.items():
             m = meta["sides"][role]
-            if self.joint is None:
-                s.carry = tree[role]
             s.frames, s.round_frames = m["frames"], m["round_frames"]
             s.win_rates = WinRates.from_state_dict(m["win_rates"], self.cfg.league)
             s.plateau = Plateau.from_state_dict(m["plateau"])
@@ -477,6 +333,5 @@ def load_pools(run_dir: str | Path) -> tuple[SelfPlayConfig, dict[str, tuple[Lea
         raw = tree["pools"][role]
         params = params_from_state(raw["actor"], raw["obs_stats"])
         pool = Pool.restore(params, meta["pools"][role], cap)
-        t = cfg.train
-        out[role] = (LearnedPolicy(role, t.net, t.ppo, deterministic=True, label=role), pool)
+        out[role] = (cfg.train.policy(role, deterministic=True, label=role), pool)
     return cfg, out

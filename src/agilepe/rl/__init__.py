@@ -1,23 +1,11 @@
-"""RL core: actor-critic networks, running normalization, GAE and the PPO / MAPPO update.
+"""RL core: GAE and the PPO / MAPPO update, the trainers and runs built on them.
 
-Pure functions on pytrees, jit / vmap friendly and free of anything environment-specific.
+Pure functions on pytrees, jit / vmap friendly and free of anything environment-specific. The
+networks and the observation normalizer they train belong to the policy (`agilepe.policies`).
 """
 
-from agilepe.rl.config import NetworkConfig, PPOConfig
+from agilepe.rl.config import PPOConfig
 from agilepe.rl.gae import gae
-from agilepe.rl.networks import (
-    MLP,
-    Actor,
-    Critic,
-    actor_dist,
-    critic_value,
-    gaussian_entropy,
-    gaussian_log_prob,
-    gaussian_sample,
-    init_actor,
-    init_critic,
-)
-from agilepe.rl.normalize import RunningStats
 from agilepe.rl.ppo import (
     Batch,
     TrainState,
@@ -37,25 +25,13 @@ from agilepe.rl.ppo import (
 )
 
 __all__ = [
-    "MLP",
-    "Actor",
     "Batch",
-    "Critic",
-    "NetworkConfig",
     "PPOConfig",
-    "RunningStats",
     "TrainState",
     "act",
-    "actor_dist",
-    "critic_value",
     "entropy_bonus",
     "explained_variance",
     "gae",
-    "gaussian_entropy",
-    "gaussian_log_prob",
-    "gaussian_sample",
-    "init_actor",
-    "init_critic",
     "init_train_state",
     "make_optimizer",
     "make_schedule",

@@ -1,40 +1,10 @@
-"""Configuration of the RL core: network architecture and PPO / MAPPO hyperparameters."""
+"""Configuration of the RL core: PPO / MAPPO hyperparameters (the network's is `policies.networks`)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 from agilepe.config import ConfigError, Validated, bounded, choice
-
-MAX_LAYERS = 8
-"""Deepest MLP a config may ask for (hidden layers)."""
-
-
-@dataclass(frozen=True)
-class NetworkConfig(Validated):
-    """Actor and critic MLPs: widths, activation, normalization, initialization."""
-
-    actor_hidden: tuple[int, ...] = bounded((256, 256), 1, 4096)
-    """Hidden layer widths of the actor MLP (1 to 8 layers, each 1 to 4096 units)."""
-    critic_hidden: tuple[int, ...] = bounded((256, 256), 1, 4096)
-    """Hidden layer widths of the critic MLP (1 to 8 layers, each 1 to 4096 units)."""
-    activation: str = choice("tanh", "tanh", "relu", "elu", "silu")
-    """Nonlinearity after every hidden layer."""
-    layer_norm: bool = False
-    """Apply LayerNorm after every hidden Dense layer, before the activation."""
-    init: str = choice("orthogonal", "orthogonal", "lecun")
-    """Weight init: orthogonal (gain √2 hidden, 0.01 policy head, 1 value head) or LeCun normal."""
-    log_std_init: float = bounded(-0.5, -5.0, 2.0)
-    """Initial state-independent log standard deviation of the Gaussian policy."""
-
-    def check(self) -> None:
-        """Cross-field rule: each MLP has between 1 and MAX_LAYERS hidden layers."""
-        for name in ("actor_hidden", "critic_hidden"):
-            hidden = getattr(self, name)
-            if not 1 <= len(hidden) <= MAX_LAYERS:
-                raise ConfigError(
-                    f"{name} = {hidden!r} must have 1 to {MAX_LAYERS} layers, got {len(hidden)}"
-                )
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,11 @@ from pathlib import Path
 
 from agilepe.config import ConfigError, Validated, bounded, choice, from_dict, nested, override
 from agilepe.env.config import EnvConfig
-from agilepe.rl.config import NetworkConfig, PPOConfig
+from agilepe.env.roles import ROLES, Role
+from agilepe.policies.learned import LearnedPolicy
+from agilepe.policies.networks import NetworkConfig
+from agilepe.policies.scripted import resolve
+from agilepe.rl.config import PPOConfig
 from agilepe.rl.curriculum import CurriculumConfig
 
 PRESETS_DIR = Path(__file__).resolve().parent.parent / "presets"
@@ -86,8 +90,6 @@ class TrainConfig(Validated):
         for field, role in (("evader_opponent", "evader"), ("pursuer_opponent", "pursuer")):
             spec = getattr(self, field)
             if spec.startswith("scripted:"):
-                from agilepe.control.registry import resolve
-
                 policy = resolve(spec)
                 if policy.role != role:
                     raise ConfigError(f"{field} = {spec!r} is a {policy.role}, not a {role}")
@@ -97,11 +99,17 @@ class TrainConfig(Validated):
     @property
     def roles(self) -> tuple[str, ...]:
         """The learning roles, in the order their iterations alternate."""
-        return ("pursuer", "evader") if self.role == "both" else (self.role,)
+        return ROLES if self.role == "both" else (self.role,)
 
     def opponent_for(self, role: str) -> str:
         """The opponent spec a learner of `role` faces."""
         return self.evader_opponent if role == "pursuer" else self.pursuer_opponent
+
+    def policy(
+        self, role: Role, deterministic: bool = True, label: str = "learned"
+    ) -> LearnedPolicy:
+        """The learned policy of `role` these networks train (its params come separately)."""
+        return LearnedPolicy(role, self.net, self.ppo, deterministic, label)
 
     @property
     def frames_per_iteration(self) -> int:

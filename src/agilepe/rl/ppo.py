@@ -28,9 +28,9 @@ import optax
 from flax import struct
 from jax import Array, lax
 
-from agilepe.rl import normalize as N
-from agilepe.rl.config import NetworkConfig, PPOConfig
-from agilepe.rl.networks import (
+from agilepe.policies import normalize as N
+from agilepe.policies.networks import (
+    NetworkConfig,
     actor_dist,
     critic_value,
     gaussian_entropy,
@@ -39,7 +39,8 @@ from agilepe.rl.networks import (
     init_actor,
     init_critic,
 )
-from agilepe.rl.normalize import RunningStats
+from agilepe.policies.normalize import RunningStats
+from agilepe.rl.config import PPOConfig
 
 EPS = 1e-8
 

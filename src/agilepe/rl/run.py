@@ -27,14 +27,15 @@ from typing import Any
 import jax
 import numpy as np
 
-from agilepe.config import ConfigError, dump_yaml, from_dict, to_dict
+from agilepe.config import ConfigError, dump_yaml, from_dict, load_yaml, to_dict
 from agilepe.env import PursuitEvasion
+from agilepe.env.roles import other
+from agilepe.policies import Policy, params_from_state, resolve
 from agilepe.rl import checkpoint as C
 from agilepe.rl.config_train import TrainConfig
 from agilepe.rl.curriculum import Curriculum, Plateau
-from agilepe.rl.policy import LearnedPolicy, params_from_state
+from agilepe.rl.learner import IterationValues
 from agilepe.rl.runlog import RunLogger
-from agilepe.rl.train import Curriculum as Values
 from agilepe.rl.train import Trainer
 
 CONFIG_FILE = "config.yaml"
@@ -47,7 +48,7 @@ def metric_of(role: str, step_in_fov: float) -> float:
     return step_in_fov if role == "pursuer" else 1.0 - step_in_fov
 
 
-def load_learned(run_dir: str | Path, role: str, deterministic: bool = True):
+def load_learned(run_dir: str | Path, role: str, deterministic: bool = True) -> tuple:
     """(LearnedPolicy, params, TrainConfig) of `role` from a run's latest checkpoint."""
     tree, meta = C.load(run_dir)
     cfg = config_of(meta, run_dir)
@@ -56,8 +57,7 @@ def load_learned(run_dir: str | Path, role: str, deterministic: bool = True):
         raise ConfigError(f"{run_dir} holds no {role} (its learning roles: {have})")
     ts = tree[role]["train"]
     params = params_from_state(ts["actor_params"], ts["obs_stats"])
-    policy = LearnedPolicy(role, cfg.net, cfg.ppo, deterministic, label=str(run_dir))
-    return policy, params, cfg
+    return cfg.policy(role, deterministic, label=str(run_dir)), params, cfg
 
 
 def config_of(meta: dict, where: Any) -> TrainConfig:
@@ -75,11 +75,9 @@ def curriculum_end(cfg: TrainConfig) -> dict[str, float]:
     return Curriculum(cfg.curriculum, cfg.env.fov_half_angle).values_at(1.0)
 
 
-def make_opponent(spec: str, role: str):
+def make_opponent(spec: str, role: str) -> tuple[Policy, Any]:
     """(policy, params) for an opponent spec: scripted:<name> or a run directory."""
     if spec.startswith("scripted:"):
-        from agilepe.control.registry import resolve
-
         return resolve(spec), None
     if not Path(spec).is_dir():
         raise ConfigError(f"opponent {spec!r} is neither scripted:<name> nor a run directory")
@@ -88,7 +86,7 @@ def make_opponent(spec: str, role: str):
 
 
 @dataclass
-class Learner:
+class RoleRun:
     """One learning role: its trainer, carry, curriculum and progress (Python side)."""
 
     role: str
@@ -121,7 +119,7 @@ class Learner:
 class TrainRun:
     """A training run in a directory: create or resume it, then `train()`."""
 
-    def __init__(self, cfg: TrainConfig, run_dir: Path, learners: list[Learner], iteration: int):
+    def __init__(self, cfg: TrainConfig, run_dir: Path, learners: list[RoleRun], iteration: int):
         self.cfg = cfg
         self.run_dir = run_dir
         self.learners = learners
@@ -130,7 +128,7 @@ class TrainRun:
     # ----- construction --------------------------------------------------------------------
 
     @staticmethod
-    def _learners(cfg: TrainConfig) -> list[Learner]:
+    def _learners(cfg: TrainConfig) -> list[RoleRun]:
         env = PursuitEvasion(cfg.env)
         key = jax.random.PRNGKey(cfg.seed)
         out = []
@@ -139,13 +137,13 @@ class TrainRun:
             math.ceil(cfg.refine.frames / cfg.frames_per_iteration) if cfg.refine.enabled else 0
         )
         for i, role in enumerate(cfg.roles):
-            opponent, opp_params = make_opponent(cfg.opponent_for(role), _other(role))
+            opponent, opp_params = make_opponent(cfg.opponent_for(role), other(role))
             trainer = Trainer(env, role, opponent, cfg.net, cfg.ppo, stage1 + stage2)
             carry = trainer.init(jax.random.fold_in(key, i))
             cur = Curriculum(cfg.curriculum, cfg.env.fov_half_angle)
             c = cfg.convergence
             plateau = Plateau(c.window, c.tolerance, c.min_iterations)
-            out.append(Learner(role, trainer, carry, opp_params, cur, plateau))
+            out.append(RoleRun(role, trainer, carry, opp_params, cur, plateau))
         return out
 
     @classmethod
@@ -169,8 +167,6 @@ class TrainRun:
         if path is None:
             if not (run_dir / CONFIG_FILE).exists():
                 raise ConfigError(f"--resume {run_dir}: no run there (no {CONFIG_FILE})")
-            from agilepe.config import load_yaml
-
             cfg = load_yaml(TrainConfig, run_dir / CONFIG_FILE)
             return cls(cfg, run_dir, cls._learners(cfg), 0)
         _, meta = C.load(path)
@@ -205,9 +201,8 @@ class TrainRun:
         """The stage all roles are in: stage two starts when every role finished stage one."""
         return min(ln.stage for ln in self.learners)
 
-    def values(self, ln: Learner) -> tuple[Values, dict]:
-        """The runtime curriculum values of a learner's next iteration (and their log form)."""
-        f32 = np.float32
+    def values(self, ln: RoleRun) -> tuple[IterationValues, dict]:
+        """The runtime values of a learner's next iteration (and their log form)."""
         cfg = self.cfg
         smooth = cfg.env.reward.smooth
         if ln.stage == 1:
@@ -219,16 +214,9 @@ class TrainRun:
             smooth += t * (r.smooth_weight - smooth)
         log = {**v, "smooth_weight": smooth, "progress": ln.curriculum.progress}
         log["obs_half_angle_deg"] = math.degrees(v["obs_half_angle"])
-        vals = Values(
-            obs_half_angle=f32(v["obs_half_angle"]),
-            randomization=f32(v["randomization"]),
-            opponent_speed=f32(v["opponent_speed"]),
-            smooth_weight=f32(smooth),
-            spawn_scale=f32(v["spawn_scale"]),
-        )
-        return vals, log
+        return IterationValues.create(v, smooth), log
 
-    def step(self, ln: Learner) -> dict:
+    def step(self, ln: RoleRun) -> dict:
         """One iteration of one learner, then its stage bookkeeping; returns the logged row."""
         vals, cur_log = self.values(ln)
         t0 = time.perf_counter()
@@ -318,7 +306,3 @@ class TrainRun:
             else:
                 total += s1 + s2
         return total
-
-
-def _other(role: str) -> str:
-    return "evader" if role == "pursuer" else "pursuer"

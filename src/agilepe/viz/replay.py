@@ -95,7 +95,7 @@ def replay_figure(
     lengths=None,
     fov_half_angle_deg: float = 45.0,
     titles: Sequence[str] | None = None,
-) -> Path:
+) -> Figure:
     """Figure of E episodes, one row each: top (x–y) and side (x–z) views with FOV wedges.
 
     pos, vel: (E, T, A, 3); quat: (E, T, A, 4); obstacles: (E, K, 4) cylinders [x, y, radius,
@@ -176,23 +176,9 @@ def replay_figure(
     return fig
 
 
-def plot_replay(
-    path: str | os.PathLike,
-    pos,
-    vel,
-    quat,
-    num_pursuers: int,
-    arena: Sequence[float] = (6, 6, 3),
-    obstacles=None,
-    lengths=None,
-    fov_half_angle_deg: float = 45.0,
-    titles: Sequence[str] | None = None,
-) -> Path:
-    """PNG at `path` of :func:`replay_figure` (same arguments); returns the path."""
-    fig = replay_figure(
-        pos, vel, quat, num_pursuers, arena, obstacles, lengths, fov_half_angle_deg, titles
-    )
-    return _save(fig, path)
+def plot_replay(path: str | os.PathLike, *args, **kwargs) -> Path:
+    """PNG at `path` of :func:`replay_figure` (its arguments, after `path`); returns the path."""
+    return _save(replay_figure(*args, **kwargs), path)
 
 
 def _save(fig: Figure, path: str | os.PathLike) -> Path:

@@ -5,8 +5,8 @@
     memory = policy.init(key, env, num_envs)
     actions, memory = policy.act(None, env, key, obs, state, memory)   # (B, team, 4)
 
-A policy drives every agent of its role (`env.team(role)`) in a batch of arenas; `params` is unused here and is
-the slot where learned policies pass their weights, so both kinds share one interface.
+The behaviours themselves are pure functions in :mod:`agilepe.control.scripted`; this module
+names them and wraps each as a :class:`~agilepe.policies.base.Policy` (`params` unused).
 """
 
 from __future__ import annotations
@@ -28,6 +28,8 @@ from agilepe.control.perception import (
     view_from_state,
 )
 from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion, select_arenas
+from agilepe.env.roles import Role
+from agilepe.policies.base import Policy
 
 PERCEPTIONS = ("limited", "omniscient")
 
@@ -36,7 +38,7 @@ PERCEPTIONS = ("limited", "omniscient")
 class Spec:
     """A behaviour and what it is."""
 
-    role: str
+    role: Role
     fn: Callable
     description: str
 
@@ -61,11 +63,11 @@ REGISTRY: dict[str, Spec] = {
 
 
 @dataclass(frozen=True)
-class ScriptedPolicy:
+class ScriptedPolicy(Policy):
     """One scripted behaviour driving all agents of its role (hashable: a static jit argument)."""
 
     name: str
-    role: str
+    role: Role
     perception: str = "limited"
     cfg: S.ScriptConfig = field(default_factory=S.ScriptConfig)
 

@@ -2,7 +2,7 @@
 
     opp = PoolOpponent(LearnedPolicy("evader", net, ppo, deterministic=False))
     params = {"pool": pool.params, "probs": probs}          # (capacity, ...) and (capacity,)
-    trainer = Trainer(env, "pursuer", opp, ...)             # the opponent interface of rl.train
+    trainer = Trainer(env, "pursuer", opp, ...)             # any Policy serves as an opponent
 
 Every arena carries the index of the member it faces (in the opponent memory). When its episode
 ends the arena draws a new member from `probs` (inside the jitted rollout), so FSP and PFSP
@@ -14,25 +14,35 @@ The forward pass gathers each arena's member parameters and runs one vmapped MLP
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 from jax import Array
 
 from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion
-from agilepe.league.pool import gather
-from agilepe.rl.policy import LearnedPolicy, action_offset
+from agilepe.env.roles import Role
+from agilepe.policies.base import Policy
+from agilepe.policies.learned import LearnedPolicy, action_offset
+
+
+def gather(pool_params: Any, index) -> Any:
+    """Member params at `index`: a scalar gives one policy, an (n,) array a stacked (n, …) batch.
+
+    JAX clamps out-of-range indices instead of failing, so pass indices < the pool's size.
+    """
+    return jax.tree.map(lambda p: p[index], pool_params)
 
 
 @dataclass(frozen=True)
-class PoolOpponent:
-    """Members of a stacked pool, one per arena, behind the scripted-policy interface."""
+class PoolOpponent(Policy):
+    """Members of a stacked pool, one per arena, as one policy."""
 
     policy: LearnedPolicy
     """Architecture, role and sampling mode shared by every member."""
 
     @property
-    def role(self) -> str:
+    def role(self) -> Role:
         """The pool's role."""
         return self.policy.role
 
@@ -51,6 +61,10 @@ class PoolOpponent:
     def reset_done(self, key: Array, env: PursuitEvasion, done: Array, memory: dict) -> dict:
         """Arenas whose episode ended draw a new member on their next step."""
         return {**memory, "fresh": memory["fresh"] | done}
+
+    def member_index(self, memory: dict) -> Array:
+        """The member each arena plays."""
+        return memory["index"]
 
     def act(
         self,
@@ -79,7 +93,7 @@ class PoolOpponent:
 
 
 @dataclass(frozen=True)
-class MixedOpponent:
+class MixedOpponent(Policy):
     """A pool member in most arenas, the scripted opponent in a share of them (`league.
     scripted_share`): each arena draws which at every episode start, so the learners keep
     meeting the simple patterns the warm-up taught them alongside the archived policies.
@@ -90,11 +104,11 @@ class MixedOpponent:
     """
 
     pool: PoolOpponent
-    scripted: object
-    """A scripted policy of the pool's role (the interface of `control.registry`)."""
+    scripted: Policy
+    """A policy of the pool's role (a scripted one in the league) that plays the share."""
 
     @property
-    def role(self) -> str:
+    def role(self) -> Role:
         """The opponents' role."""
         return self.pool.role
 
@@ -140,3 +154,7 @@ class MixedOpponent:
         action = jnp.where(script[:, None, None], a_s, a_pool)
         index = jnp.where(script, -1, pool_mem["index"])
         return action, {**pool_mem, "index": index, "script": script, "smem": smem}
+
+    def member_index(self, memory: dict) -> Array:
+        """The member each arena plays; −1 where it plays the script."""
+        return memory["index"]

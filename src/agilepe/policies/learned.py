@@ -1,4 +1,4 @@
-"""A learned policy behind the same interface as the scripted ones (`init`, `reset_done`, `act`).
+"""A learned policy: an MLP Gaussian actor on normalized observations, behind `Policy`.
 
 Its weights travel as the `params` argument (actor parameters and observation statistics), so
 a frozen opponent, an evaluated checkpoint and a pool member all run through one compiled
@@ -8,16 +8,25 @@ function whatever their values.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import jax
 import jax.numpy as jnp
 from jax import Array
 
 from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion
-from agilepe.rl import normalize as N
-from agilepe.rl.config import NetworkConfig, PPOConfig
-from agilepe.rl.networks import actor_dist, gaussian_sample
+from agilepe.env.roles import Role
+from agilepe.policies import normalize as N
+from agilepe.policies.base import Policy
+from agilepe.policies.networks import NetworkConfig, actor_dist, gaussian_sample
 from agilepe.sim.commands import hover_action
+
+
+class ObsNormalization(Protocol):
+    """How observations are normalized before the actor (`rl.config.PPOConfig` is one)."""
+
+    normalize_observations: bool
+    obs_clip: float
 
 
 def action_offset(env: PursuitEvasion) -> Array:
@@ -41,12 +50,13 @@ def params_from_state(actor: dict, obs_stats: dict) -> dict:
 
 
 @dataclass(frozen=True)
-class LearnedPolicy:
+class LearnedPolicy(Policy):
     """An MLP Gaussian policy driving every agent of `role` (parameter sharing in a team)."""
 
-    role: str
+    role: Role
     net: NetworkConfig
-    ppo: PPOConfig
+    obs_norm: ObsNormalization
+    """Whether and how observations are normalized (the training config's PPO section)."""
     deterministic: bool = True
     """Act with the mean (evaluation) or sample (training opponents keep exploring: no)."""
     label: str = "learned"
@@ -54,10 +64,6 @@ class LearnedPolicy:
     def init(self, key: Array, env: PursuitEvasion, num_envs: int) -> Array:
         """No memory: a feed-forward policy (its history is in the observation)."""
         return jnp.zeros((num_envs,))
-
-    def reset_done(self, key: Array, env: PursuitEvasion, done: Array, memory: Array) -> Array:
-        """Nothing to reset."""
-        return memory
 
     def act(
         self,
@@ -76,7 +82,7 @@ class LearnedPolicy:
 
     def forward(self, params: dict, obs: Array, key: Array) -> Array:
         """Network output (mean or sample, before the hover offset) for raw observations."""
-        if self.ppo.normalize_observations:
-            obs = N.normalize(params["obs_stats"], obs, self.ppo.obs_clip)
+        if self.obs_norm.normalize_observations:
+            obs = N.normalize(params["obs_stats"], obs, self.obs_norm.obs_clip)
         mean, log_std = actor_dist(params["actor"], obs, self.net)
         return mean if self.deterministic else gaussian_sample(key, mean, log_std)

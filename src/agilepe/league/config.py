@@ -1,0 +1,55 @@
+"""What a league run is configured by: regime, rounds and budgets, the warm-up, matchmaking."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+from agilepe.config import ConfigError, Validated, bounded, choice, nested
+from agilepe.league.matchmaking import LeagueConfig
+from agilepe.rl.config_train import TrainConfig
+
+
+@dataclass(frozen=True)
+class SelfPlayConfig(Validated):
+    """A league run: regime, rounds and budgets, the warm-up's train config, matchmaking."""
+
+    regime: str = choice("pfsp", "sp", "fsp", "pfsp")
+    """Opponent selection: naive self-play, fictitious self-play, or prioritized FSP."""
+    rounds: int = bounded(6, 1, 10_000)
+    """League rounds after the warm-up; each archives one pursuer and one evader."""
+    round_frames: int = bounded(4_000_000, 1, 10**13)
+    """Most training frames of one round, per role."""
+    plateau_window: int = bounded(10, 1, 100_000)
+    """Iterations per window of the round-end plateau rule."""
+    plateau_tolerance: float = bounded(0.01, 0.0, 1.0)
+    """A round ends early when both learners' mean outcome improved by less than this."""
+    plateau_min_iterations: int = bounded(30, 0, 10**9)
+    """Iterations of a round before the plateau rule may end it."""
+    eval_episodes: int = bounded(128, 1, 100_000)
+    """Episodes of each archived policy against the scripted opponent (the per-round table)."""
+    checkpoint_every: int = bounded(50, 1, 10**9)
+    """Iterations between periodic checkpoints inside a round."""
+    train: TrainConfig = nested(TrainConfig)
+    """Env, networks, PPO, curriculum; the warm-up's budget (`frames`) and scripted opponents."""
+    league: LeagueConfig = nested(LeagueConfig)
+    """PFSP priority, win-rate estimator and pool capacity."""
+
+    def check(self) -> None:
+        """Cross-field rule: the arenas split into two halves that each fill the minibatches."""
+        ppo = self.train.ppo
+        if ppo.num_envs % 2 or (ppo.num_envs // 2 * ppo.num_steps) % ppo.minibatches:
+            raise ConfigError(
+                f"train.ppo.num_envs = {ppo.num_envs} must be even, and each half × num_steps "
+                f"must split into minibatches = {ppo.minibatches}"
+            )
+        if self.regime == "sp" and self.league.scripted_share > 0:
+            raise ConfigError(
+                "league.scripted_share applies to fsp and pfsp: naive SP's arenas all play the "
+                "two learners against each other"
+            )
+
+
+def warmup_config(cfg: SelfPlayConfig) -> TrainConfig:
+    """The warm-up's TrainConfig: both roles, alternating, no reward refinement."""
+    t = cfg.train
+    return replace(t, role="both", refine=replace(t.refine, enabled=False))

@@ -1,0 +1,189 @@
+"""The league's two ways of playing an iteration, behind one interface (`Strategy`).
+
+    shared rollout (sp)        every arena plays the current pursuer against the current
+                               evader; both learners update from the same frames
+    split arenas (fsp, pfsp)   half the arenas train each role against members of the other
+                               role's pool, drawn per arena at episode start: uniformly (FSP)
+                               or in proportion to f(win rate) (PFSP)
+
+`strategy_for(cfg, env)` is the one place that reads the regime. A strategy owns the jitted
+trainers and their carries; `league.run.LeagueRun` owns the pools, win rates, plateaus and
+checkpoints, and runs the same loop for every regime.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import replace
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from agilepe.env import PursuitEvasion
+from agilepe.env.roles import ROLES, Role, other
+from agilepe.league.config import SelfPlayConfig
+from agilepe.league.matchmaking import WinRates, sampling_probs
+from agilepe.league.pool import Pool
+from agilepe.policies import MixedOpponent, PoolOpponent, resolve
+from agilepe.rl import ppo
+from agilepe.rl.config import PPOConfig
+from agilepe.rl.joint import JointTrainer
+from agilepe.rl.learner import IterationValues
+from agilepe.rl.train import Trainer
+
+
+class Strategy(ABC):
+    """How both learners of a league play and learn in one iteration."""
+
+    def __init__(self, cfg: SelfPlayConfig, env: PursuitEvasion, arena_ppo: PPOConfig):
+        self.cfg = cfg
+        self.env = env
+        self.ppo = arena_ppo
+        """The PPO config of one learner's arenas (its num_envs is what that learner plays)."""
+
+    @property
+    def frames_per_iteration(self) -> int:
+        """Frames one learner's batch holds per iteration."""
+        return self.ppo.num_envs * self.ppo.num_steps
+
+    @property
+    def total_iterations(self) -> int:
+        """Iterations every round may take, summed over rounds (the learning-rate schedule)."""
+        return math.ceil(self.cfg.round_frames / self.frames_per_iteration) * self.cfg.rounds
+
+    @abstractmethod
+    def build(self, key: jax.Array, warm: dict[str, ppo.TrainState]) -> None:
+        """Trainers and carries, warm-started from the warm-up's train states."""
+
+    @abstractmethod
+    def train_state(self, role: Role) -> ppo.TrainState:
+        """The current TrainState of `role`'s learner."""
+
+    @abstractmethod
+    def step(
+        self, values: IterationValues, pools: dict[str, Pool], win_rates: dict[str, WinRates]
+    ) -> dict[str, dict]:
+        """One iteration of both learners: {role: metrics (host arrays)}."""
+
+    @abstractmethod
+    def carries(self) -> dict[str, Any]:
+        """What continues from one iteration to the next (checkpointed)."""
+
+    @abstractmethod
+    def restore(self, tree: dict[str, Any]) -> None:
+        """Take the carries back from a checkpoint tree shaped like `carries()`."""
+
+    def log_fields(self, role: Role, pools: dict[str, Pool], win_rates: WinRates) -> dict:
+        """Extra per-iteration log fields of `role` (none by default)."""
+        return {}
+
+
+class SharedRollout(Strategy):
+    """Naive self-play: one rollout on every arena, both learners update from it."""
+
+    def __init__(self, cfg: SelfPlayConfig, env: PursuitEvasion):
+        super().__init__(cfg, env, cfg.train.ppo)
+        self.joint: JointTrainer | None = None
+        self.carry: Any = None
+
+    def build(self, key: jax.Array, warm: dict[str, ppo.TrainState]) -> None:
+        """One joint trainer on every arena."""
+        self.joint = JointTrainer(self.env, self.cfg.train.net, self.ppo, self.total_iterations)
+        self.carry = self.joint.init(key, warm)
+
+    def train_state(self, role: Role) -> ppo.TrainState:
+        """The joint carry's train state of `role`."""
+        return self.carry.trains[role]
+
+    def step(self, values, pools, win_rates) -> dict[str, dict]:
+        """One shared rollout, two updates."""
+        self.carry, metrics = self.joint.iteration(self.carry, values)
+        return jax.device_get(metrics)
+
+    def carries(self) -> dict[str, Any]:
+        """The joint carry (both train states and the shared arenas)."""
+        return {"joint": self.carry}
+
+    def restore(self, tree: dict[str, Any]) -> None:
+        """The joint carry."""
+        self.carry = tree["joint"]
+
+
+class SplitArenas(Strategy):
+    """(P)FSP: each learner on half the arenas, against its opponents' pool (and scripts)."""
+
+    def __init__(self, cfg: SelfPlayConfig, env: PursuitEvasion, prioritized: bool):
+        half = replace(cfg.train.ppo, num_envs=cfg.train.ppo.num_envs // 2)
+        super().__init__(cfg, env, half)
+        self.prioritized = prioritized
+        """Draw members by the PFSP priority of the learner's win rate (else uniformly)."""
+        self.trainers: dict[str, Trainer] = {}
+        self.carry: dict[str, Any] = {}
+
+    def build(self, key: jax.Array, warm: dict[str, ppo.TrainState]) -> None:
+        """One trainer per role, each against a pool of the other role."""
+        t = self.cfg.train
+        for i, role in enumerate(ROLES):
+            opp_role = other(role)
+            opponent = PoolOpponent(t.policy(opp_role, deterministic=False, label=opp_role))
+            if self.cfg.league.scripted_share > 0:
+                opponent = MixedOpponent(opponent, resolve(t.opponent_for(role)))
+            trainer = Trainer(self.env, role, opponent, t.net, self.ppo, self.total_iterations)
+            carry = trainer.init(jax.random.fold_in(key, i))
+            self.trainers[role] = trainer
+            self.carry[role] = carry.replace(train=warm[role])
+
+    def train_state(self, role: Role) -> ppo.TrainState:
+        """The train state of `role`'s own trainer."""
+        return self.carry[role].train
+
+    def opponent_params(self, role: Role, pool: Pool, win_rates: WinRates) -> dict:
+        """The stacked members of the other role's `pool` and the draw probabilities a learner
+        of `role` faces now, with `win_rates` its record against each member."""
+        probs = np.zeros(pool.capacity)
+        if self.prioritized:
+            x, games = win_rates.estimate()
+            probs[: pool.size] = sampling_probs(x, games, self.cfg.league)
+        else:
+            probs[: pool.size] = 1.0 / pool.size
+        return {
+            "pool": pool.params,
+            "probs": jnp.asarray(probs, jnp.float32),
+            "share": jnp.float32(self.cfg.league.scripted_share),
+        }
+
+    def step(self, values, pools, win_rates) -> dict[str, dict]:
+        """Each learner's iteration on its own arenas."""
+        out = {}
+        for role in ROLES:
+            params = self.opponent_params(role, pools[other(role)], win_rates[role])
+            carry, metrics = self.trainers[role].iteration(self.carry[role], values, params)
+            self.carry[role] = carry
+            out[role] = jax.device_get(metrics)
+        return out
+
+    def carries(self) -> dict[str, Any]:
+        """Both trainers' carries, by role."""
+        return dict(self.carry)
+
+    def restore(self, tree: dict[str, Any]) -> None:
+        """Both trainers' carries."""
+        self.carry = {role: tree[role] for role in ROLES}
+
+    def log_fields(self, role: Role, pools: dict[str, Pool], win_rates: WinRates) -> dict:
+        """The opponents' pool size and the learner's mean win rate against it."""
+        x, _ = win_rates.estimate()
+        return {
+            f"{role}/pool_size": pools[other(role)].size,
+            f"{role}/mean_win_rate": float(np.mean(x)),
+        }
+
+
+def strategy_for(cfg: SelfPlayConfig, env: PursuitEvasion) -> Strategy:
+    """The strategy of the config's regime: the one place that reads it."""
+    if cfg.regime == "sp":
+        return SharedRollout(cfg, env)
+    return SplitArenas(cfg, env, prioritized=cfg.regime == "pfsp")

@@ -1,0 +1,173 @@
+"""The policy interface: a new kind written only against `Policy` plays, trains and mixes in;
+the role vocabulary; the package import graph has no cycle (function-local imports included)."""
+
+import ast
+from dataclasses import dataclass
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from agilepe.env import ROLES, EnvConfig, PursuitEvasion, other
+from agilepe.eval.match import play
+from agilepe.policies import LearnedPolicy, MixedOpponent, Policy, PoolOpponent, resolve
+from agilepe.policies.networks import NetworkConfig
+from agilepe.rl.config import PPOConfig
+from agilepe.rl.learner import IterationValues
+from agilepe.rl.train import Trainer
+
+CLIMB = (1.0, 0.0, 0.0, 0.0)  # full thrust, no rates: straight up through the ceiling
+NET = NetworkConfig(actor_hidden=(8,), critic_hidden=(8,))
+PPO = PPOConfig(num_envs=8, num_steps=64, minibatches=2, epochs=1)
+
+
+@dataclass(frozen=True)
+class ConstantPolicy(Policy):
+    """Written against the declared interface only: one fixed action for every agent."""
+
+    role: str
+    action: tuple[float, float, float, float]
+
+    @property
+    def label(self) -> str:
+        return f"constant:{self.role}"
+
+    def init(self, key, env, num_envs):
+        return jnp.zeros((num_envs,))
+
+    def act(self, params, env, key, obs, state, memory, speed_scale=1.0):
+        k = len(env.team(self.role))
+        a = jnp.broadcast_to(jnp.asarray(self.action, jnp.float32), (obs.shape[0], k, 4))
+        return a, memory
+
+
+@pytest.fixture(scope="module")
+def env():
+    return PursuitEvasion(EnvConfig(episode_steps=150))
+
+
+def values(env):
+    f = np.float32
+    return IterationValues(f(np.pi), f(0.0), f(1.0), f(env.cfg.reward.smooth), f(1.0))
+
+
+def test_a_new_policy_kind_plays_a_match(env):
+    params = env.default_params().replace(randomization=np.float32(0.0))
+    r = play(
+        env,
+        ConstantPolicy("pursuer", CLIMB),
+        resolve("scripted:hover"),
+        jax.random.PRNGKey(0),
+        4,
+        env_params=params,
+    )
+    assert r["pursuer_oob"].all() and not r["evader_oob"].any()
+    assert (r["length"] < env.cfg.episode_steps).all()
+
+
+def test_a_new_policy_kind_is_a_training_opponent(env):
+    trainer = Trainer(env, "evader", ConstantPolicy("pursuer", CLIMB), NET, PPO, 2)
+    carry = trainer.init(jax.random.PRNGKey(1))
+    carry, m = trainer.iteration(carry, values(env))
+    assert "episodes_detail" not in m  # no pool members: nothing for win rates
+    assert np.isfinite(float(m["policy_loss"])) and np.isfinite(float(m["value_loss"]))
+    # The climbing pursuer left the arena: every finished episode ended out of bounds.
+    assert float(m["episodes"]) > 0 and float(m["episode/out_of_bounds"]) == 1.0
+
+
+def test_a_new_policy_kind_is_the_leagues_scripted_share(env):
+    from agilepe.league.pool import Pool
+    from agilepe.policies import policy_params
+    from agilepe.rl import ppo
+
+    ts = ppo.init_train_state(
+        jax.random.PRNGKey(2), env.obs_dim, env.global_state_dim, 4, NET, PPO, 1
+    )
+    pool = Pool.create(policy_params(ts), 2)
+    pool.add(policy_params(ts), {"name": "iter0"})
+    const = ConstantPolicy("pursuer", CLIMB)
+    mixed = MixedOpponent(PoolOpponent(LearnedPolicy("pursuer", NET, PPO, False)), const)
+    trainer = Trainer(env, "evader", mixed, NET, PPO, 2)
+    carry = trainer.init(jax.random.PRNGKey(3))
+    for share, want in ((1.0, -1), (0.0, 0)):
+        params = {"pool": pool.params, "probs": jnp.array([1.0, 0.0]), "share": share}
+        fresh = trainer.init(jax.random.PRNGKey(3))
+        _, m = trainer.iteration(fresh, values(env), params)
+        opp = np.asarray(m["episodes_detail"]["opponent"])
+        assert np.all(opp == want), (share, np.unique(opp))
+    obs, state = carry.obs, carry.env_state
+    mem = mixed.init(jax.random.PRNGKey(4), env, PPO.num_envs)
+    params = {"pool": pool.params, "probs": jnp.array([1.0, 0.0]), "share": 1.0}
+    a, mem = mixed.act(params, env, jax.random.PRNGKey(5), obs, state, mem)
+    np.testing.assert_array_equal(a, np.broadcast_to(CLIMB, a.shape))
+    assert np.all(np.asarray(mixed.member_index(mem)) == -1)
+
+
+def test_role_vocabulary():
+    assert ROLES == ("pursuer", "evader")
+    assert [other(r) for r in ROLES] == ["evader", "pursuer"]
+    with pytest.raises(ValueError, match="must be 'pursuer' or 'evader'"):
+        other("both")
+    with pytest.raises(TypeError):
+        Policy()  # the interface itself is abstract
+
+
+SRC = Path(__file__).resolve().parents[1] / "src" / "agilepe"
+
+
+def _package_graph() -> dict[str, set[str]]:
+    """Package → packages it imports anywhere in its files (function-local imports too)."""
+    graph: dict[str, set[str]] = {}
+    for path in SRC.rglob("*.py"):
+        rel = path.relative_to(SRC).parts
+        pkg = rel[0].removesuffix(".py")
+        deps = graph.setdefault(pkg, set())
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = []
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            for n in names:
+                parts = n.split(".")
+                if parts[0] == "agilepe" and len(parts) > 1 and parts[1] != pkg:
+                    deps.add(parts[1])
+    return graph
+
+
+def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(n: str) -> list[str] | None:
+        state[n] = 1
+        stack.append(n)
+        for m in sorted(graph.get(n, ())):
+            if state.get(m) == 1:
+                return [*stack[stack.index(m) :], m]
+            if m not in state and (c := visit(m)):
+                return c
+        stack.pop()
+        state[n] = 2
+        return None
+
+    for n in sorted(graph):
+        if n not in state and (c := visit(n)):
+            return c
+    return None
+
+
+def test_cycle_finder_finds_a_hand_made_cycle():
+    assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert _cycle({"a": {"b"}, "b": {"c"}, "c": set()}) is None
+
+
+def test_package_import_graph_is_layered():
+    graph = _package_graph()
+    assert _cycle(graph) is None, f"import cycle between packages: {' → '.join(_cycle(graph))}"
+    # The declared layering of DESIGN.md: policies sit below the RL core, league and eval.
+    for low in ("sim", "env", "control", "policies"):
+        assert not graph[low] & {"rl", "league", "eval", "viz"}, (low, graph[low])
+    assert "league" not in graph["eval"] and "league" not in graph["rl"]
