@@ -40,8 +40,11 @@ def test_summarize_and_markdown():
         "mean_distance": np.array([1.0, 2.0, 3.0, 4.0]),
         "smoothness": np.zeros(4),
         "length": np.full(4, 1250),
+        "pursuer_du": np.array([0.1, 0.2, 0.3, 0.4]),
+        "evader_du": np.zeros(4),
     }
     row = summarize(r, 0.016)
+    assert row["pursuer_du"] == pytest.approx(0.25) and row["evader_du"] == 0.0
     assert row["episodes"] == 4 and row["in_fov_rate"] == pytest.approx(0.5)
     assert row["capture"] == 0.25 and row["evader_oob"] == 0.0 and row["mean_distance"] == 2.5
     assert row["mean_length_s"] == pytest.approx(20.0)

@@ -15,7 +15,7 @@ from agilepe.env import EnvConfig, PursuitEvasion
 from agilepe.eval.crosseval import payoff_matrix, payoff_of_policies
 from agilepe.eval.table import scripted_table
 from agilepe.league.commands import load_league_config
-from agilepe.league.matchmaking import WinRates
+from agilepe.league.matchmaking import WinRates, sampling_probs
 from agilepe.league.pool import Pool
 from agilepe.league.run import LeagueRun, Side, load_pools, read_rounds
 from agilepe.policies.learned import LearnedPolicy, policy_params
@@ -26,6 +26,7 @@ from agilepe.rl import ppo
 from agilepe.rl.config import PPOConfig
 from agilepe.rl.curriculum import Plateau
 from agilepe.rl.learner import IterationValues
+from agilepe.rl.run import curriculum_end
 from agilepe.rl.train import Trainer
 
 NET = NetworkConfig(actor_hidden=(16,), critic_hidden=(16,))
@@ -40,6 +41,7 @@ TINY = [
     "train.curriculum.anneal_frames=256",
     "round_frames=512",
     "rounds=2",
+    "train.refine.frames=256",
     "eval_episodes=4",
     "checkpoint_every=1",
     "train.tensorboard=false",
@@ -141,10 +143,12 @@ def test_league_rounds_pools_and_resume(tmp_path, regime):
     cfg = load_league_config("quick", regime, sets)
     ref = LeagueRun.create(cfg, tmp_path / "ref")
     ref.train()
-    assert ref.done and ref.round == 2
+    assert ref.done and ref.round == 3  # two rounds, then the refinement of the finals
     for role in ("pursuer", "evader"):
-        assert ref.pools[role].names() == ["iter0", "iter1", "iter2"]
-    assert [r["round"] for r in read_rounds(ref.run_dir)] == [0, 1, 2]
+        assert ref.pools[role].names() == ["iter0", "iter1", "iter2", "refined"]
+        assert ref.pools[role].members()[-1]["parent"] == "iter2"
+    rounds = read_rounds(ref.run_dir)
+    assert [r["round"] for r in rounds] == [0, 1, 2, 3] and rounds[-1]["name"] == "refined"
     cut = LeagueRun.create(cfg, tmp_path / "cut")
     cut.train(max_iterations=3)  # round 1 ends at iteration 2 (2 iterations of round frames)
     back = LeagueRun.resume(tmp_path / "cut")
@@ -162,7 +166,7 @@ def test_league_rounds_pools_and_resume(tmp_path, regime):
         ):
             np.testing.assert_array_equal(x, y)
     if regime == "pfsp":
-        assert back.sides["pursuer"].win_rates.size == 3
+        assert back.sides["pursuer"].win_rates.size == 4
 
 
 @pytest.fixture(scope="module")
@@ -177,16 +181,16 @@ def fsp_run(tmp_path_factory):
 def test_fsp_draws_uniformly_from_the_archived_pool(fsp_run):
     cfg, path = fsp_run
     run = LeagueRun.resume(path)
-    assert run.done and run.pools["evader"].size == 3
+    assert run.done and run.pools["evader"].size == 4
     probs = np.asarray(
         run.strategy.opponent_params(
             "pursuer", run.pools["evader"], run.sides["pursuer"].win_rates
         )["probs"]
     )
-    np.testing.assert_allclose(probs[:3], 1 / 3)
-    assert np.all(probs[3:] == 0)
+    np.testing.assert_allclose(probs[:4], 1 / 4)
+    assert np.all(probs[4:] == 0)
     meta = run.pools["pursuer"].members()
-    assert [m["parent"] for m in meta] == ["warmup", "iter0", "iter1"]
+    assert [m["parent"] for m in meta] == ["warmup", "iter0", "iter1", "iter2"]
     assert meta[2]["frames"] > meta[1]["frames"] > 0
 
 
@@ -279,3 +283,66 @@ def test_scripted_episodes_stay_out_of_the_win_rates(tmp_path):
     row = run._record("pursuer", metrics)
     np.testing.assert_array_equal(run.sides["pursuer"].win_rates.played, [0, 1])
     assert row["pursuer/episode_outcome"] == pytest.approx(2 / 3)  # all finished episodes
+
+
+def test_initial_pfsp_priorities_equal_a_hand_computation_from_the_payoff_matrix(tmp_path):
+    """`win_rate: initial`: each round's priorities come from the learner's win rates against
+    every member when the round starts, held for the round (soft outcome: the mean rate)."""
+    sets = [*TINY, "league.soft_outcome=true", "league.initial_episodes=3"]
+    cfg = load_league_config("quick", "pfsp", sets)
+    assert cfg.league.win_rate == "initial"  # the paper's, and the default
+    run = LeagueRun.create(cfg, tmp_path / "run")
+    run.train(max_iterations=2)  # round 1 ends here: round 2 starts with iter0 and iter1
+    assert run.round == 1 and run.pools["pursuer"].size == 2
+    env = run.env
+    pools = {r: (cfg.train.policy(r, True, r), run.pools[r]) for r in ("pursuer", "evader")}
+    m = payoff_matrix(
+        env,
+        pools,
+        3,
+        seed=cfg.train.seed + 1000 + 2,
+        scripted_pursuer=None,
+        scripted_evader=None,
+        randomization=curriculum_end(cfg.train)["randomization"],
+    )
+    block = np.asarray(m["matrix"])
+    # The current learners are the newest members (each round continues from their weights).
+    want = {"pursuer": block[-1, :], "evader": 1.0 - block[:, -1]}
+    for role, opp in (("pursuer", "evader"), ("evader", "pursuer")):
+        np.testing.assert_allclose(run.strategy.held[role], want[role], atol=1e-5)
+        probs = run.strategy.opponent_params(role, run.pools[opp], run.sides[role].win_rates)
+        hand = sampling_probs(want[role], np.full(2, 3), cfg.league)
+        np.testing.assert_allclose(np.asarray(probs["probs"])[:2], hand, atol=1e-5)
+    # Held for the round: training episodes move the running rates, not the priorities.
+    before = np.asarray(run.strategy.opponent_params("pursuer", run.pools["evader"], None)["probs"])
+    run.train(max_iterations=1)
+    after = np.asarray(run.strategy.opponent_params("pursuer", run.pools["evader"], None)["probs"])
+    np.testing.assert_array_equal(before, after)
+
+
+def test_the_refinement_ramps_smoothness_under_its_noise_after_the_last_round(tmp_path):
+    cfg = load_league_config("quick", "pfsp", [*TINY, "train.refine.randomization=0.5"])
+    run = LeagueRun(cfg, tmp_path)
+    run.sides = {
+        r: Side(r, WinRates(cfg.league, r), Plateau(5, 0.01, 1)) for r in ("pursuer", "evader")
+    }
+    r = cfg.train.refine
+    smooth = cfg.train.env.reward.smooth
+    assert not run.refining and float(run.values().smooth_weight) == np.float32(smooth)
+    run.round = cfg.rounds
+    assert run.refining and not run.done and run.member_name(run.round + 1) == "refined"
+    assert float(run.values().randomization) == 0.5
+    assert float(run.values().smooth_weight) == np.float32(smooth)  # the ramp starts low
+    for side in run.sides.values():
+        side.round_frames = int(r.ramp_fraction * r.frames / 2)
+    want = smooth + 0.5 * (r.smooth_weight - smooth)
+    assert float(run.values().smooth_weight) == pytest.approx(want, rel=1e-6)
+    for side in run.sides.values():
+        side.round_frames = r.frames
+    assert float(run.values().smooth_weight) == np.float32(r.smooth_weight)
+    assert run.round_over()  # the whole budget, no plateau rule
+    off = LeagueRun(
+        load_league_config("quick", "pfsp", [*TINY, "train.refine.enabled=false"]), tmp_path
+    )
+    off.sides, off.round = run.sides, cfg.rounds
+    assert off.done and not off.refining

@@ -12,7 +12,14 @@ import pytest
 
 from agilepe.env import ROLES, EnvConfig, PursuitEvasion, other
 from agilepe.eval.match import play
-from agilepe.policies import LearnedPolicy, MixedOpponent, Policy, PoolOpponent, resolve
+from agilepe.policies import (
+    LearnedPolicy,
+    MixedOpponent,
+    Policy,
+    PoolOpponent,
+    action_offset,
+    resolve,
+)
 from agilepe.policies.networks import NetworkConfig
 from agilepe.rl.config import PPOConfig
 from agilepe.rl.learner import IterationValues
@@ -65,6 +72,30 @@ def test_a_new_policy_kind_plays_a_match(env):
     )
     assert r["pursuer_oob"].all() and not r["evader_oob"].any()
     assert (r["length"] < env.cfg.episode_steps).all()
+
+
+@dataclass(frozen=True)
+class AlternatingPolicy(ConstantPolicy):
+    """Flips its yaw-rate command between ±0.5 every step: ‖Δa‖ = 1 per step."""
+
+    def act(self, params, env, key, obs, state, memory, speed_scale=1.0):
+        a, _ = super().act(params, env, key, obs, state, memory)
+        sign = jnp.where(memory % 2 == 0, 1.0, -1.0)[:, None]
+        return a.at[..., 3].set(0.5 * sign), memory + 1
+
+
+def test_match_measures_each_roles_command_change(env):
+    hover = tuple(float(x) for x in np.asarray(action_offset(env)))
+    r = play(
+        env,
+        AlternatingPolicy("pursuer", hover),
+        ConstantPolicy("evader", hover),
+        jax.random.PRNGKey(0),
+        3,
+        env_params=env.default_params().replace(randomization=np.float32(0.0)),
+    )
+    np.testing.assert_allclose(r["pursuer_du"], 1.0, rtol=1e-6)
+    np.testing.assert_array_equal(r["evader_du"], 0.0)
 
 
 def test_a_new_policy_kind_is_a_training_opponent(env):

@@ -86,7 +86,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     n = cross["nash"]
     frames = run.sides["pursuer"].frames
     print(
-        f"\n# {cfg.regime.upper()} league in {out}: {run.round} rounds, "
+        f"\n# {cfg.regime.upper()} league in {out}: {cfg.rounds} rounds, "
         f"{frames / 1e6:.1f} M league frames per role after the warm-up\n"
     )
     print(report)

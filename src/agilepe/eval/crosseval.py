@@ -20,6 +20,7 @@ import numpy as np
 from agilepe.env import PursuitEvasion
 from agilepe.eval.match import play
 from agilepe.eval.nash import solve_zero_sum
+from agilepe.policies.base import Policy
 from agilepe.policies.pool import PoolOpponent
 from agilepe.policies.scripted import resolve
 
@@ -123,6 +124,42 @@ def payoff_matrix(
             "evader_support": [cols[i] for i in nash.col_support],
         },
     }
+
+
+def versus_pool(
+    env: PursuitEvasion,
+    policy: Policy,
+    params,
+    opponents: Policy,
+    pool_params,
+    members: int,
+    episodes: int,
+    seed: int = 0,
+    randomization: float = 0.0,
+) -> np.ndarray:
+    """The pursuer's in-FOV rate (members, episodes) of `policy` (with `params`) against each
+    of the first `members` members of a stacked pool of the other role.
+
+    The arenas and initial conditions are those of :func:`payoff_matrix` with the same
+    `episodes` and `seed`: episode k of every member starts from the same state.
+    """
+    idx = np.repeat(np.arange(members), episodes)
+    pooled = {"pool": pool_params, "index": idx}
+    first = policy.role == "pursuer"
+    pursuer, evader = (policy, opponents) if first else (opponents, policy)
+    p_params, e_params = (params, pooled) if first else (pooled, params)
+    r = play(
+        env,
+        pursuer,
+        evader,
+        jax.random.PRNGKey(seed),
+        members * episodes,
+        pursuer_params=p_params,
+        evader_params=e_params,
+        env_params=env.default_params().replace(randomization=np.float32(randomization)),
+        ic_period=episodes,
+    )
+    return r["in_fov_rate"].reshape(members, episodes)
 
 
 def write_outputs(result: dict, out_dir: str | Path, title: str) -> list[Path]:

@@ -20,7 +20,8 @@ from agilepe.env.pursuit_evasion import EnvParams, PursuitEvasion, select_arenas
 from agilepe.policies.base import Policy
 
 METRICS = ("in_fov_rate", "capture", "out_of_bounds", "mean_distance", "smoothness", "length")
-"""Per-episode results `play` returns (plus pursuer_oob, evader_oob, collision)."""
+"""Per-episode results `play` returns (plus pursuer_oob, evader_oob, collision, and each
+role's command change: pursuer_du, evader_du)."""
 
 
 def play(
@@ -78,13 +79,24 @@ def _play(env, pursuer, evader, key, episodes, p_params, e_params, params, recor
         "evader_oob": zeros_b,
         "collision": zeros_b,
     }
+    du0 = {
+        "sum": jnp.zeros((episodes, env.num_agents)),
+        "n": jnp.zeros(episodes),
+        "prev": jnp.zeros((episodes, env.num_agents, 4)),
+    }
 
-    def step(carry, key):
-        obs, state, mem_p, mem_e, finished, result = carry
+    def step(carry, xs):
+        key, t = xs
+        obs, state, mem_p, mem_e, finished, result, du = carry
         kp, ke = jax.random.split(key)
         a_p, mem_p = pursuer.act(p_params, env, kp, obs, state, mem_p)
         a_e, mem_e = evader.act(e_params, env, ke, obs, state, mem_e)
         actions = jnp.concatenate([a_p, a_e], axis=1)
+        # ‖Δa‖ of the commands the env applies (clipped), from each episode's second step on.
+        applied = jnp.clip(actions, -1.0, 1.0)
+        live = (~finished & (t > 0)).astype(jnp.float32)
+        delta = jnp.linalg.norm(applied - du["prev"], axis=-1) * live[:, None]
+        du = {"sum": du["sum"] + delta, "n": du["n"] + live, "prev": applied}
         stepped, _, done, info = jax.vmap(env.advance)(state, actions)
         ends = done & ~finished
         left = info["left"]
@@ -103,11 +115,15 @@ def _play(env, pursuer, evader, key, episodes, p_params, e_params, params, recor
         if record:
             d = state.drones
             rec = {"pos": d.pos[:record], "vel": d.vel[:record], "quat": d.quat[:record]}
-        return (obs, state, mem_p, mem_e, finished, result), rec
+        return (obs, state, mem_p, mem_e, finished, result, du), rec
 
-    keys = jax.random.split(k_run, env.cfg.episode_steps)
-    carry = (obs, state, mem_p, mem_e, zeros_b, result0)
-    (_, state, _, _, _, result), rec = jax.lax.scan(step, carry, keys)
+    steps = env.cfg.episode_steps
+    keys = jax.random.split(k_run, steps)
+    carry = (obs, state, mem_p, mem_e, zeros_b, result0, du0)
+    (_, state, _, _, _, result, du), rec = jax.lax.scan(step, carry, (keys, jnp.arange(steps)))
+    per_step = du["sum"] / jnp.maximum(du["n"], 1.0)[:, None]
+    result["pursuer_du"] = per_step[:, :n].mean(axis=1)
+    result["evader_du"] = per_step[:, n:].mean(axis=1)
     if record:
         result["trajectory"] = {
             **{k: jnp.swapaxes(v, 0, 1) for k, v in rec.items()},

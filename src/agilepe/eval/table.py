@@ -24,6 +24,8 @@ def summarize(result: dict[str, np.ndarray], control_dt: float) -> dict[str, flo
         row.update({k: rate, f"{k}_ci95": (lo, hi)})
     row["mean_distance"] = float(np.mean(result["mean_distance"]))
     row["smoothness"] = float(np.mean(result["smoothness"]))
+    for role in ("pursuer", "evader"):  # mean ‖Δa‖ per step of each role's commands
+        row[f"{role}_du"] = float(np.mean(result[f"{role}_du"]))
     row["mean_length_s"] = float(np.mean(result["length"]) * control_dt)
     return row
 

@@ -56,9 +56,11 @@ def run_league(run, quiet: bool = False) -> None:
     )
 
     cfg = run.cfg
+    refine = cfg.train.refine
     print(
         f"{cfg.regime} league in {run.run_dir}: warm-up, then {cfg.rounds} rounds of up to "
-        f"{cfg.round_frames / 1e6:g} M frames per role",
+        f"{cfg.round_frames / 1e6:g} M frames per role"
+        + (f", then {refine.frames / 1e6:g} M of reward refinement" if refine.enabled else ""),
         file=sys.stderr,
     )
     console = Console(stderr=True, quiet=quiet)
@@ -70,8 +72,9 @@ def run_league(run, quiet: bool = False) -> None:
         TextColumn("ETA"),
         TimeRemainingColumn(),
     )
-    # Frames summed over both roles: the warm-up's budget, then every round's.
+    # Frames summed over both roles: the warm-up's budget, then every round's and the refinement's.
     total = 2 * (cfg.train.frames + cfg.rounds * cfg.round_frames)
+    total += 2 * refine.frames * refine.enabled
     frames: dict[str, dict[str, int]] = {"warm-up": {}, "league": {}}
     with Progress(*cols, console=console) as bar:
         task = bar.add_task("warm-up", total=total, frames="0", fov="—")
@@ -85,6 +88,7 @@ def run_league(run, quiet: bool = False) -> None:
             done = 2 * cfg.train.frames + sum(latest.values()) if league else sum(latest.values())
             fov = row.get("pursuer/step_in_fov", row.get("evader/step_in_fov", float("nan")))
             phase = f"round {run.round + 1}/{cfg.rounds}" if league else "warm-up"
+            phase = "refinement" if league and run.refining else phase
             bar.update(
                 task,
                 completed=min(done, total),

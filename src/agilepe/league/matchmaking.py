@@ -44,6 +44,14 @@ class LeagueConfig(Validated):
     priority_floor: float = bounded(0.02, 0.0, 1.0)
     """Lower clip on f(x) before normalizing, so no member's probability is exactly 0 (a beaten
     opponent is still revisited now and then, which detects forgetting); 0 disables it."""
+    win_rate: str = choice("initial", "initial", "running")
+    """The win rate PFSP priorities come from: `initial`, the paper's, measured when a round
+    starts by a batched evaluation of the current learner against every pool member
+    (`initial_episodes` each, training dynamics, deterministic actions) and held for the
+    round; or `running`, a decayed rate over the round's training episodes (`decay`,
+    `prior`)."""
+    initial_episodes: int = bounded(32, 1, 100_000)
+    """Episodes per pool member of the round-start evaluation (`win_rate: initial`)."""
     pool_capacity: int = bounded(32, 2, 4096)
     """Archived policies kept per role; when full the oldest member other than slot 0 is evicted."""
     scripted_share: float = bounded(0.0, 0.0, 1.0)

@@ -12,13 +12,21 @@
    For FSP and PFSP the arenas are split in halves: one trains the pursuer, the other the
    evader, each against frozen members of the other role's pool:
    - fsp:  members of the other role's pool, uniformly (the current policy is not a member);
-   - pfsp: members drawn in proportion to f(x) of the learner's running win rate x against
-           each (`LeagueConfig.priority`), updated from every finished episode.
+   - pfsp: members drawn in proportion to f(x) of the learner's win rate x against each
+           (`LeagueConfig.priority`): by default the paper's initial win rate, measured by a
+           batched evaluation when the round starts and held for the round
+           (`league.win_rate: initial`), or a running rate of training episodes (`running`).
    Each arena redraws its opponent when its episode ends. A round ends when both learners'
    mean outcome plateaus (windowed rule of `rl.curriculum.Plateau`) or after `round_frames`
    frames per role; then both current policies join their pools (warm-started onward: each
    round continues from the previous weights), and each is evaluated against the scripted
    opponent of the other role (`rounds.jsonl`, the paper's per-iteration table).
+3. Refinement (`train.refine`, on by default): the paper's second reward stage, applied to the
+   final policies as the last stage of the league: the same strategy for `train.refine.frames`
+   frames per role, the smoothness weight ramped up to `refine.smooth_weight` under
+   `refine.randomization`. The refined policies join the pools as "refined" (the ones to
+   deploy) and are evaluated like a round. Only the finals are refined: the paper deploys
+   them, and archived opponents need no smoothness, so per-round refinement would only cost.
 
 The two arrangements are the strategies of :mod:`agilepe.league.strategy`; this loop, the
 pools, win rates, plateaus, evaluation and checkpoints are the same for every regime.
@@ -136,6 +144,7 @@ class LeagueRun:
         for role in ROLES:
             self._archive(role, "iter0", parent="warmup")
         self._evaluate_round(0)
+        self.strategy.start_round(self.pools, 1)
         self.save("round_000")
 
     def _archive(self, role: Role, name: str, parent: str) -> None:
@@ -156,12 +165,24 @@ class LeagueRun:
 
     # ----- the loop --------------------------------------------------------------------------
 
+    @property
+    def refining(self) -> bool:
+        """The rounds are over and the final policies are in the reward refinement."""
+        return self.cfg.train.refine.enabled and self.round == self.cfg.rounds
+
     def values(self) -> IterationValues:
-        """League iterations run at the curriculum's end: nominal FOV, full randomization."""
+        """League iterations run at the curriculum's end: nominal FOV, full randomization; the
+        refinement ramps the smoothness weight up under its own randomization strength."""
         t = self.cfg.train
-        return IterationValues.create(
-            {**curriculum_end(t), "opponent_speed": 1.0}, t.env.reward.smooth
-        )
+        v = {**curriculum_end(t), "opponent_speed": 1.0}
+        smooth = t.env.reward.smooth
+        if self.refining:
+            r = t.refine
+            done = min(s.round_frames for s in self.sides.values())
+            ramp = min(done / max(r.ramp_fraction * r.frames, 1.0), 1.0)
+            smooth += ramp * (r.smooth_weight - smooth)
+            v["randomization"] = r.randomization
+        return IterationValues.create(v, smooth)
 
     def step(self) -> dict:
         """One iteration of both learners; returns the logged row."""
@@ -202,15 +223,28 @@ class LeagueRun:
         return row
 
     def round_over(self) -> bool:
-        """Both sides spent the round's frames, or both plateaued."""
+        """Both sides spent the round's frames, or both plateaued (the refinement runs its
+        whole budget)."""
+        if self.refining:
+            budget = self.cfg.train.refine.frames
+            return all(s.round_frames >= budget for s in self.sides.values())
         spent = all(s.round_frames >= self.cfg.round_frames for s in self.sides.values())
         flat = all(s.plateau.plateaued for s in self.sides.values())
         return spent or flat
 
     @property
+    def stages(self) -> int:
+        """Rounds, plus one for the refinement of the final policies."""
+        return self.cfg.rounds + int(self.cfg.train.refine.enabled)
+
+    @property
     def done(self) -> bool:
-        """Every round finished."""
-        return bool(self.sides) and self.round >= self.cfg.rounds
+        """Every round (and the refinement) finished."""
+        return bool(self.sides) and self.round >= self.stages
+
+    def member_name(self, r: int) -> str:
+        """The pool name of the policies archived at the end of round `r` (0: the warm-up)."""
+        return "refined" if r > self.cfg.rounds else f"iter{r}"
 
     def train(self, on_iteration=None, max_iterations: int | None = None) -> None:
         """Warm up if needed, then play rounds until done (or `max_iterations` more)."""
@@ -227,11 +261,14 @@ class LeagueRun:
                     on_iteration(row)
                 if self.round_over():
                     self.round += 1
+                    name, parent = self.member_name(self.round), self.member_name(self.round - 1)
                     for role in ROLES:
-                        self._archive(role, f"iter{self.round}", parent=f"iter{self.round - 1}")
+                        self._archive(role, name, parent=parent)
                         self.sides[role].round_frames = 0
                         self.sides[role].plateau.reset()
                     self._evaluate_round(self.round)
+                    if not self.done:
+                        self.strategy.start_round(self.pools, self.round + 1)
                     self.save(f"round_{self.round:03d}")
                 elif self.iteration % self.cfg.checkpoint_every == 0:
                     self.save(f"iter_{self.iteration:08d}", keep=3)
@@ -245,7 +282,7 @@ class LeagueRun:
         env = self.env
         params = env.default_params().replace(randomization=np.float32(0.0))
         key = jax.random.PRNGKey(t.seed + 7)
-        row: dict = {"round": r, "name": f"iter{r}", "iteration": self.iteration}
+        row: dict = {"round": r, "name": self.member_name(r), "iteration": self.iteration}
         for role in ROLES:
             policy = t.policy(role, deterministic=True, label=role)
             mine = policy_params(self.train_state(role))
@@ -279,6 +316,7 @@ class LeagueRun:
             "iteration": self.iteration,
             "config": to_dict(self.cfg),
             "pools": {role: p.members() for role, p in self.pools.items()},
+            "strategy": self.strategy.state_dict(),
             "sides": {
                 role: {
                     "frames": s.frames,
@@ -304,6 +342,7 @@ class LeagueRun:
         pools = {role: p.params for role, p in self.pools.items()}
         tree, meta = C.load(self.run_dir, like={**self.strategy.carries(), "pools": pools})
         self.strategy.restore(tree)
+        self.strategy.load_state_dict(meta.get("strategy", {}))
         for role, s in self.sides.items():
             m = meta["sides"][role]
             s.frames, s.round_frames = m["frames"], m["round_frames"]

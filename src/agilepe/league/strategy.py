@@ -24,14 +24,16 @@ import numpy as np
 
 from agilepe.env import PursuitEvasion
 from agilepe.env.roles import ROLES, Role, other
+from agilepe.eval.crosseval import versus_pool
 from agilepe.league.config import SelfPlayConfig
-from agilepe.league.matchmaking import WinRates, sampling_probs
+from agilepe.league.matchmaking import WinRates, outcome, sampling_probs
 from agilepe.league.pool import Pool
-from agilepe.policies import MixedOpponent, PoolOpponent, resolve
+from agilepe.policies import MixedOpponent, PoolOpponent, policy_params, resolve
 from agilepe.rl import ppo
 from agilepe.rl.config import PPOConfig
 from agilepe.rl.joint import JointTrainer
 from agilepe.rl.learner import IterationValues
+from agilepe.rl.run import curriculum_end
 from agilepe.rl.train import Trainer
 
 
@@ -51,8 +53,12 @@ class Strategy(ABC):
 
     @property
     def total_iterations(self) -> int:
-        """Iterations every round may take, summed over rounds (the learning-rate schedule)."""
-        return math.ceil(self.cfg.round_frames / self.frames_per_iteration) * self.cfg.rounds
+        """Iterations every round may take, summed over rounds, plus the refinement's (the
+        learning-rate schedule)."""
+        per = self.frames_per_iteration
+        total = math.ceil(self.cfg.round_frames / per) * self.cfg.rounds
+        refine = self.cfg.train.refine
+        return total + (math.ceil(refine.frames / per) if refine.enabled else 0)
 
     @abstractmethod
     def build(self, key: jax.Array, warm: dict[str, ppo.TrainState]) -> None:
@@ -79,6 +85,18 @@ class Strategy(ABC):
     def log_fields(self, role: Role, pools: dict[str, Pool], win_rates: WinRates) -> dict:
         """Extra per-iteration log fields of `role` (none by default)."""
         return {}
+
+    def start_round(self, pools: dict[str, Pool], round_index: int) -> None:
+        """Called once the pools hold every member of the round that starts now."""
+        return None
+
+    def state_dict(self) -> dict:
+        """JSON-able state beyond the carries (checkpoint metadata)."""
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Take back what `state_dict` returned."""
+        return None
 
 
 class SharedRollout(Strategy):
@@ -115,11 +133,17 @@ class SharedRollout(Strategy):
 class SplitArenas(Strategy):
     """(P)FSP: each learner on half the arenas, against its opponents' pool (and scripts)."""
 
-    def __init__(self, cfg: SelfPlayConfig, env: PursuitEvasion, prioritized: bool):
+    def __init__(
+        self, cfg: SelfPlayConfig, env: PursuitEvasion, prioritized: bool, initial: bool = False
+    ):
         half = replace(cfg.train.ppo, num_envs=cfg.train.ppo.num_envs // 2)
         super().__init__(cfg, env, half)
         self.prioritized = prioritized
         """Draw members by the PFSP priority of the learner's win rate (else uniformly)."""
+        self.initial = initial
+        """Priorities from the win rates measured when each round starts (else running)."""
+        self.held: dict[str, list[float]] = {}
+        """The round-start win rates of each learner against each member (`initial`)."""
         self.trainers: dict[str, Trainer] = {}
         self.carry: dict[str, Any] = {}
 
@@ -140,12 +164,16 @@ class SplitArenas(Strategy):
         """The train state of `role`'s own trainer."""
         return self.carry[role].train
 
-    def opponent_params(self, role: Role, pool: Pool, win_rates: WinRates) -> dict:
+    def opponent_params(self, role: Role, pool: Pool, win_rates: WinRates | None) -> dict:
         """The stacked members of the other role's `pool` and the draw probabilities a learner
         of `role` faces now, with `win_rates` its record against each member."""
         probs = np.zeros(pool.capacity)
         if self.prioritized:
-            x, games = win_rates.estimate()
+            if self.initial:
+                x = np.asarray(self.held[role], np.float64)
+                games = np.full(x.shape, self.cfg.league.initial_episodes)
+            else:
+                x, games = win_rates.estimate()
             probs[: pool.size] = sampling_probs(x, games, self.cfg.league)
         else:
             probs[: pool.size] = 1.0 / pool.size
@@ -181,9 +209,43 @@ class SplitArenas(Strategy):
             f"{role}/mean_win_rate": float(np.mean(x)),
         }
 
+    def start_round(self, pools: dict[str, Pool], round_index: int) -> None:
+        """`initial`: play each learner against every member of the other role's pool."""
+        if not (self.prioritized and self.initial):
+            return
+        t, league = self.cfg.train, self.cfg.league
+        randomization = curriculum_end(t)["randomization"]
+        for role in ROLES:
+            pool = pools[other(role)]
+            opponents = PoolOpponent(t.policy(other(role), deterministic=True, label=other(role)))
+            rates = versus_pool(
+                self.env,
+                t.policy(role, deterministic=True, label=role),
+                policy_params(self.train_state(role)),
+                opponents,
+                pool.params,
+                pool.size,
+                league.initial_episodes,
+                seed=t.seed + 1000 + round_index,
+                randomization=randomization,
+            )
+            wins = outcome(rates.reshape(-1), league, role).reshape(rates.shape)
+            self.held[role] = [float(x) for x in wins.mean(axis=1)]
+
+    def state_dict(self) -> dict:
+        """The held round-start win rates."""
+        return {"held": self.held}
+
+    def load_state_dict(self, state: dict) -> None:
+        """The held round-start win rates."""
+        self.held = {role: list(map(float, x)) for role, x in state.get("held", {}).items()}
+
 
 def strategy_for(cfg: SelfPlayConfig, env: PursuitEvasion) -> Strategy:
     """The strategy of the config's regime: the one place that reads it."""
     if cfg.regime == "sp":
         return SharedRollout(cfg, env)
-    return SplitArenas(cfg, env, prioritized=cfg.regime == "pfsp")
+    pfsp = cfg.regime == "pfsp"
+    return SplitArenas(
+        cfg, env, prioritized=pfsp, initial=pfsp and cfg.league.win_rate == "initial"
+    )
