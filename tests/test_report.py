@@ -81,7 +81,7 @@ def test_report_cli_tables_curves_and_errors(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "SP training in-FOV rate across 3 seed(s)" in text
     assert "PFSP training in-FOV rate across 1 seed(s)" in text
-    assert "| pursuer k vs scripted:flee | 0.90 (0 %) | 0.80 (5 %) |" in text
+    assert "| pursuer k vs scripted:flee | — | 0.90 (0 %) | 0.80 (5 %) |" in text
     assert (tmp_path / "curves.png").stat().st_size > 10_000
     stored = json.loads((tmp_path / "curves.json").read_text())
     assert stored["sp"]["runs"] == [str(r) for r in runs[:3]]
@@ -90,3 +90,36 @@ def test_report_cli_tables_curves_and_errors(tmp_path, capsys):
     assert "nothing: not a league run" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="no league iterations"):
         seed_curves([fake_league(tmp_path / "empty", "sp", 0, [])])
+
+
+def test_tables_have_the_scripted_column_cis_sp_progress_and_side_by_side_heatmaps(tmp_path):
+    from agilepe.league.report import report_markdown
+
+    def league(name, regime):
+        d = fake_league(tmp_path / name, regime, 0, [0.5] * 4)
+        rounds = [json.loads(x) for x in (d / "rounds.jsonl").read_text().splitlines()]
+        ci = {"in_fov_ci95": 0.03, "pursuer_du": 0.12, "evader_du": 0.34}
+        rounds[0]["scripted"] = {"in_fov_rate": 0.93, "in_fov_ci95": 0.01, "out_of_bounds": 0.0}
+        for i, r in enumerate(rounds):
+            r["name"] = ["iter0", "refined"][i]
+            for role in ("pursuer", "evader"):
+                r[role].update(ci, frames=2_000_000 * i)
+        (d / "rounds.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rounds))
+        return d
+
+    fsp, pfsp, sp = league("fsp", "fsp"), league("pfsp", "pfsp"), league("sp", "sp")
+    text = report_markdown(fsp, "fsp")
+    assert "| Iter. | Scr. | 0 | refined |" in text
+    assert "| pursuer k vs scripted:flee | 0.93 ± 0.01 (0 %) | 0.90 ± 0.03 (0 %) |" in text
+    assert "Scr.: scripted:pn vs scripted:flee" in text
+    assert "refined: pursuer 0.120, evader 0.340" in text
+    assert "| League frames per role | Scr. | 0.0 M | 2.0 M |" in report_markdown(sp, "sp")
+    for d, regime in ((fsp, "FSP"), (pfsp, "PFSP")):
+        m = {"rows": ["iter0", "iter1"], "cols": ["iter0", "flee"], "episodes": 8}
+        m["matrix"] = [[0.5, 0.9], [0.7, 0.8]] if regime == "FSP" else [[0.2, 0.4], [0.6, 0.1]]
+        (d / "payoff.json").write_text(json.dumps(m))
+    out = tmp_path / "out"
+    assert main(["report", str(pfsp), str(fsp), "--out", str(out)]) == 0
+    png = out / "payoffs.png"
+    assert png.exists() and png.stat().st_size > 10_000
+    assert "payoffs.png" in (out / "report.md").read_text()

@@ -34,27 +34,56 @@ def payoff_markdown(result: dict) -> str:
     return "\n".join(lines)
 
 
-def report_markdown(run_dir: str | Path) -> str:
-    """The paper's per-iteration table: pursuer k vs the scripted evader, evader k vs the
-    scripted pursuer (the scripted pursuer's in-FOV rate), with out-of-bounds shares."""
+def _cell(r: dict | None) -> str:
+    """In-FOV rate ± its 95 % CI half-width, out-of-bounds share in brackets."""
+    if r is None:
+        return "—"
+    ci = f" ± {r['in_fov_ci95']:.2f}" if "in_fov_ci95" in r else ""
+    return f"{r['in_fov_rate']:.2f}{ci} ({100 * r['out_of_bounds']:.0f} %)"
+
+
+def report_markdown(run_dir: str | Path, regime: str | None = None) -> str:
+    """The paper's per-iteration table: pursuer k vs the scripted evader and the scripted
+    pursuer vs evader k, after a "Scr." column (script vs script); naive SP's columns are
+    labelled by training progress (league frames per role), like the paper's SP table."""
     rounds = read_rounds(run_dir)
     if not rounds:
         raise ConfigError(f"{run_dir}: no rounds.jsonl yet (the warm-up has not finished)")
-    p_opp, e_opp = rounds[0]["pursuer"]["opponent"], rounds[0]["evader"]["opponent"]
-    cell = lambda r: f"{r['in_fov_rate']:.2f} ({100 * r['out_of_bounds']:.0f} %)"
+    s_evader, s_pursuer = rounds[0]["pursuer"]["opponent"], rounds[0]["evader"]["opponent"]
+    scr = rounds[0].get("scripted")
+    names = [r.get("name", f"iter{r['round']}") for r in rounds]
+    if regime == "sp":
+        frames = [r["pursuer"].get("frames") for r in rounds]
+        heads = [n if f is None else f"{f / 1e6:.1f} M" for n, f in zip(names, frames)]
+        first = "League frames per role"
+    else:
+        heads = [str(r["round"]) if n.startswith("iter") else n for r, n in zip(rounds, names)]
+        first = "Iter."
     lines = [
-        "| Iter. | " + " | ".join(str(r["round"]) for r in rounds) + " |",
-        "| --- |" + " ---: |" * len(rounds),
-        f"| pursuer k vs {p_opp} | " + " | ".join(cell(r["pursuer"]) for r in rounds) + " |",
-        f"| {e_opp} vs evader k | " + " | ".join(cell(r["evader"]) for r in rounds) + " |",
+        f"| {first} | Scr. | " + " | ".join(heads) + " |",
+        "| --- | ---: |" + " ---: |" * len(rounds),
+        f"| pursuer k vs {s_evader} | {_cell(scr)} | "
+        + " | ".join(_cell(r["pursuer"]) for r in rounds)
+        + " |",
+        f"| {s_pursuer} vs evader k | {_cell(scr)} | "
+        + " | ".join(_cell(r["evader"]) for r in rounds)
+        + " |",
     ]
     n = rounds[0]["pursuer"]["episodes"]
+    du = [
+        f"{r['name']}: pursuer {r['pursuer']['pursuer_du']:.3f}, evader {r['evader']['evader_du']:.3f}"
+        for r in rounds
+        if "pursuer_du" in r["pursuer"]
+    ]
     head = (
-        f"In-FOV rate of the pursuer, {n} episodes per cell, deterministic, nominal dynamics "
-        "(pursuer k: higher is better; evader k: lower is better); out-of-bounds episodes in "
-        "brackets."
+        f"Pursuer in-FOV rate ± 95 % CI, {n} episodes per cell from the same initial conditions, "
+        "deterministic actions, nominal dynamics (pursuer k: higher is better; evader k: lower "
+        f"is better); out-of-bounds episodes in brackets. Scr.: {s_pursuer} vs {s_evader}. The "
+        "paper's tables call this rate a capture rate; our capture is a collision (0.25 m), "
+        "which ends the episode and counts its remainder as seen."
     )
-    return "\n".join([head, "", *lines])
+    tail = ["", "Command change per step, mean ‖Δa‖ (normalized CTBR): " + "; ".join(du)]
+    return "\n".join([head, "", *lines, *(tail if du else [])])
 
 
 def run_curve(run_dir: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -156,6 +185,25 @@ def write_curves_png(curves: dict[str, dict], path: str | Path) -> Path:
     return path
 
 
+def write_payoffs_png(run_dirs: list[str | Path], path: Path) -> Path | None:
+    """The runs' payoff heatmaps in one figure, FSP before PFSP (None if no run has one)."""
+    from agilepe.viz.replay import plot_payoff_panels
+
+    order = {"sp": 0, "fsp": 1, "pfsp": 2}
+    panels = []
+    for d in map(Path, run_dirs):
+        if not (d / "payoff.json").exists():
+            continue
+        cfg = load_yaml(SelfPlayConfig, d / CONFIG_FILE)
+        p = json.loads((d / "payoff.json").read_text())
+        title = f"{cfg.regime.upper()} (seed {cfg.train.seed}), {p['episodes']} episodes"
+        panels.append((order[cfg.regime], (np.asarray(p["matrix"]), p["rows"], p["cols"], title)))
+    if not panels:
+        return None
+    panels.sort(key=lambda x: x[0])
+    return plot_payoff_panels(path, [p for _, p in panels])
+
+
 def full_report(run_dirs: list[str | Path], out: str | Path) -> tuple[str, list[Path]]:
     """(Markdown, written files): every run's table, then the seed curves of each regime."""
     out = Path(out)
@@ -167,13 +215,20 @@ def full_report(run_dirs: list[str | Path], out: str | Path) -> tuple[str, list[
             raise ConfigError(f"{d}: not a league run (no {CONFIG_FILE})")
         cfg = load_yaml(SelfPlayConfig, d / CONFIG_FILE)
         groups.setdefault(cfg.regime, []).append(d)
-        parts.append(
-            f"## {d} ({cfg.regime.upper()}, seed {cfg.train.seed})\n\n{report_markdown(d)}"
-        )
+        table = report_markdown(d, cfg.regime)
+        parts.append(f"## {d} ({cfg.regime.upper()}, seed {cfg.train.seed})\n\n{table}")
     curves = {regime: seed_curves(dirs) for regime, dirs in groups.items()}
     parts += [curves_markdown(regime, c) for regime, c in curves.items()]
     text = "\n\n".join(parts)
     files = [out / "report.md", write_curves_png(curves, out / "curves.png")]
+    heat = write_payoffs_png(run_dirs, out / "payoffs.png")
+    if heat is not None:
+        files.append(heat)
+        text += (
+            "\n\nCross-evaluation heatmaps side by side (payoffs.png): every archived pursuer vs "
+            "every archived evader plus the scripts, pursuer in-FOV rate, from each run's "
+            "payoff.json (`agilepe crosseval RUN`)."
+        )
     files[0].write_text(text + "\n")
     (out / "curves.json").write_text(json.dumps(curves))
     files.append(out / "curves.json")

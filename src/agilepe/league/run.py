@@ -277,7 +277,8 @@ class LeagueRun:
 
     def _evaluate_round(self, r: int) -> None:
         """The newest pursuer vs the scripted evader and the newest evader vs the scripted
-        pursuer (deterministic, nominal dynamics); appended to rounds.jsonl."""
+        pursuer (deterministic, nominal dynamics; round 0 also the scripted pair, on the same
+        initial conditions); appended to rounds.jsonl."""
         t = self.cfg.train
         env = self.env
         params = env.default_params().replace(randomization=np.float32(0.0))
@@ -300,6 +301,17 @@ class LeagueRun:
                 env_params=params,
             )
             row[role] = {"opponent": spec, **summarize(res, env.cfg.sim.control_dt)}
+            row[role]["frames"] = self.sides[role].frames
+        if r == 0:  # the baseline column of the paper's tables: script against script
+            res = play(
+                env,
+                resolve(t.pursuer_opponent),
+                resolve(t.evader_opponent),
+                key,
+                self.cfg.eval_episodes,
+                env_params=params,
+            )
+            row["scripted"] = summarize(res, env.cfg.sim.control_dt)
         path = self.run_dir / ROUNDS_FILE
         kept = [x for x in read_rounds(self.run_dir) if x["round"] < r]
         atomic_write(path, "".join(json.dumps(x) + "\n" for x in [*kept, row]).encode())

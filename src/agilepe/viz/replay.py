@@ -196,6 +196,25 @@ def payoff_figure(
     value_label: str = "pursuer in-FOV rate",
 ) -> Figure:
     """Heatmap of a payoff matrix (rows pursuers, columns evaders) with annotated cells."""
+    return payoff_panels([(matrix, row_labels, col_labels, title)], value_label)
+
+
+def payoff_panels(panels: Sequence[tuple], value_label: str = "pursuer in-FOV rate") -> Figure:
+    """Heatmaps side by side, one per (matrix, row_labels, col_labels, title) (e.g. FSP, PFSP)."""
+    if not panels:
+        raise ValueError("payoff_panels needs at least one matrix")
+    shaped = [_payoff_checked(*p) for p in panels]
+    width = sum(2.2 + 0.9 * m.shape[1] for m, *_ in shaped)
+    height = max(1.6 + 0.6 * m.shape[0] for m, *_ in shaped)
+    fig = Figure(figsize=(width, height), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, len(shaped), squeeze=False)[0]
+    for ax, panel in zip(axes, shaped, strict=True):
+        _draw_payoff(fig, ax, *panel, value_label)
+    return fig
+
+
+def _payoff_checked(matrix, row_labels, col_labels, title) -> tuple:
     m = _shaped("matrix", matrix, (None, None), "(R, C): pursuers × evaders")
     rows, cols = m.shape
     if rows == 0 or cols == 0:
@@ -204,6 +223,11 @@ def payoff_figure(
         raise ValueError(f"row_labels has {len(row_labels)} labels, matrix has {rows} rows")
     if len(col_labels) != cols:
         raise ValueError(f"col_labels has {len(col_labels)} labels, matrix has {cols} columns")
+    return m, row_labels, col_labels, title
+
+
+def _draw_payoff(fig, ax, m, row_labels, col_labels, title, value_label) -> None:
+    rows, cols = m.shape
     finite = m[np.isfinite(m)]
     # Rates get the full [0, 1] scale so figures compare; other payoffs use their own range.
     if finite.size == 0 or (finite.min() >= 0 and finite.max() <= 1):
@@ -212,10 +236,6 @@ def payoff_figure(
         lo, hi = float(finite.min()), float(finite.max())
         if lo == hi:
             lo, hi = lo - 0.5, hi + 0.5
-
-    fig = Figure(figsize=(2.2 + 0.9 * cols, 1.6 + 0.6 * rows), layout="constrained")
-    FigureCanvasAgg(fig)
-    ax = fig.subplots()
     cmap = matplotlib.colormaps["viridis"].with_extremes(bad="0.85")
     image = ax.imshow(np.ma.masked_invalid(m), cmap=cmap, vmin=lo, vmax=hi, aspect="auto")
     for i in range(rows):
@@ -242,7 +262,6 @@ def payoff_figure(
     ax.set_ylabel("pursuer")
     ax.set_title(title)
     fig.colorbar(image, ax=ax, label=value_label)
-    return fig
 
 
 def plot_payoff(
@@ -255,3 +274,8 @@ def plot_payoff(
 ) -> Path:
     """PNG at `path` of :func:`payoff_figure` (same arguments); returns the path."""
     return _save(payoff_figure(matrix, row_labels, col_labels, title, value_label), path)
+
+
+def plot_payoff_panels(path: str | os.PathLike, panels: Sequence[tuple]) -> Path:
+    """PNG at `path` of :func:`payoff_panels`; returns the path."""
+    return _save(payoff_panels(panels), path)
