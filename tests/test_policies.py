@@ -17,6 +17,7 @@ from agilepe.policies import (
     MixedOpponent,
     Policy,
     PoolOpponent,
+    PopulationPolicy,
     action_offset,
     resolve,
 )
@@ -202,3 +203,33 @@ def test_package_import_graph_is_layered():
     for low in ("sim", "env", "control", "policies"):
         assert not graph[low] & {"rl", "league", "eval", "viz"}, (low, graph[low])
     assert "league" not in graph["eval"] and "league" not in graph["rl"]
+
+
+def test_population_draws_a_member_per_arena_and_holds_it_for_the_episode(env):
+    up, down = ConstantPolicy("evader", CLIMB), ConstantPolicy("evader", (-1.0, 0.0, 0.0, 0.0))
+    pop = PopulationPolicy((up, down))
+    b = 4096
+    obs, state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), b))
+    act = jax.jit(lambda k, m: pop.act(None, env, k, obs, state, m))
+    a, mem = act(jax.random.PRNGKey(1), pop.init(jax.random.PRNGKey(2), env, b))
+    which = np.asarray(mem["which"])
+    assert abs(which.mean() - 0.5) < 4 * np.sqrt(0.25 / b)
+    np.testing.assert_array_equal(np.asarray(a)[:, 0, 0], np.where(which == 0, 1.0, -1.0))
+    _, held = act(jax.random.PRNGKey(3), mem)
+    np.testing.assert_array_equal(held["which"], which)
+    done = jnp.arange(b) < b // 2
+    _, again = act(jax.random.PRNGKey(4), pop.reset_done(jax.random.PRNGKey(5), env, done, held))
+    again = np.asarray(again["which"])
+    np.testing.assert_array_equal(again[b // 2 :], which[b // 2 :])
+    assert 0.4 < np.mean(again[: b // 2] != which[: b // 2]) < 0.6  # redrawn: half change
+    assert pop.label == "constant:evader+constant:evader" and pop.member_index(mem) is None
+
+
+def test_resolve_joins_scripts_into_a_population():
+    pop = resolve("scripted:flee+scripted:waypoints:omniscient")
+    assert isinstance(pop, PopulationPolicy) and pop.role == "evader"
+    assert pop.label == "scripted:flee+scripted:waypoints:omniscient"
+    with pytest.raises(Exception, match="mixes pursuers and evaders"):
+        resolve("scripted:flee+scripted:pn")
+    with pytest.raises(Exception, match="unknown scripted policy"):
+        resolve("scripted:flee+scripted:nope")

@@ -11,6 +11,7 @@ pool       PoolOpponent (one stacked pool member per arena), MixedOpponent (pool
 from agilepe.policies.base import Memory, Policy
 from agilepe.policies.learned import LearnedPolicy, action_offset, params_from_state, policy_params
 from agilepe.policies.pool import MixedOpponent, PoolOpponent, gather
+from agilepe.policies.population import PopulationPolicy
 from agilepe.policies.scripted import REGISTRY, ScriptedPolicy, names, resolve
 
 __all__ = [
@@ -20,6 +21,7 @@ __all__ = [
     "MixedOpponent",
     "Policy",
     "PoolOpponent",
+    "PopulationPolicy",
     "ScriptedPolicy",
     "action_offset",
     "gather",

@@ -30,6 +30,7 @@ from agilepe.control.perception import (
 from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion, select_arenas
 from agilepe.env.roles import Role
 from agilepe.policies.base import Policy
+from agilepe.policies.population import PopulationPolicy
 
 PERCEPTIONS = ("limited", "omniscient")
 
@@ -126,8 +127,14 @@ class ScriptedPolicy(Policy):
         return jnp.stack(actions, axis=1), jax.tree.map(stack, *mems)
 
 
-def resolve(name: str, cfg: S.ScriptConfig | None = None) -> ScriptedPolicy:
-    """`scripted:<name>[:limited|:omniscient]` → the policy; a clear error for anything else."""
+def resolve(name: str, cfg: S.ScriptConfig | None = None) -> Policy:
+    """`scripted:<name>[:limited|:omniscient]` → the policy, several joined by '+' → their
+    population (one member per arena and episode); a clear error for anything else."""
+    if "+" in name:
+        members = tuple(resolve(part.strip(), cfg) for part in name.split("+"))
+        if len({m.role for m in members}) != 1:
+            raise ConfigError(f"opponent {name!r} mixes pursuers and evaders: use one role")
+        return PopulationPolicy(members)
     parts = name.split(":")
     if parts[0] != "scripted" or len(parts) not in (2, 3):
         raise ConfigError(
