@@ -25,7 +25,8 @@ from agilepe.policies.base import Policy
 
 @dataclass(frozen=True)
 class PopulationPolicy(Policy):
-    """Members of one role; arena b plays member `which[b]`, redrawn uniformly per episode."""
+    """Members of one role; arena b plays member `which[b]`, redrawn uniformly per episode,
+    or fixed by `params = {"index": (B,)}` (one match against every member at once)."""
 
     members: tuple[Policy, ...]
     """At least two policies of the same role (their own params are unused: scripted ones)."""
@@ -81,6 +82,8 @@ class PopulationPolicy(Policy):
         b = obs.shape[0]
         drawn = jax.random.randint(k_draw, (b,), 0, len(self.members), jnp.int32)
         which = jnp.where(memory["fresh"], drawn, memory["which"])
+        if params is not None:  # {"index": (B,)}: fixed members (evaluation against each)
+            which = jnp.broadcast_to(jnp.asarray(params["index"], jnp.int32), (b,))
         actions, mems = [], []
         for m, k, mm in zip(self.members, keys, memory["members"], strict=True):
             a, mm = m.act(None, env, k, obs, state, mm, speed_scale)

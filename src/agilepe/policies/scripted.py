@@ -73,6 +73,11 @@ class ScriptedPolicy(Policy):
     cfg: S.ScriptConfig = field(default_factory=S.ScriptConfig)
 
     @property
+    def behaviour(self) -> Callable:
+        """The pure behaviour function (view, memory, key, speed) it flies."""
+        return REGISTRY[self.name].fn
+
+    @property
     def label(self) -> str:
         """The name it is resolved from."""
         suffix = ":omniscient" if self.perception == "omniscient" else ""
@@ -99,7 +104,7 @@ class ScriptedPolicy(Policy):
         speed_scale: Array | float = 1.0,
     ) -> tuple[Array, Memory]:
         """Actions (B, team, 4) for observations (B, A, D) of a batch of arenas."""
-        spec = REGISTRY[self.name]
+        fn = self.behaviour
         ctx = S.Ctx(env, self.cfg)
         base = self.cfg.pursuer_speed if self.role == "pursuer" else self.cfg.evader_speed
         speed = jnp.asarray(base * speed_scale, jnp.float32)
@@ -116,7 +121,7 @@ class ScriptedPolicy(Policy):
                 else:
                     view = view_from_observation(env, o[i])
                 view, m = remember(view, m, dt)
-                a, m = spec.fn(ctx, view, m, k, speed)
+                a, m = fn(ctx, view, m, k, speed)
                 return a, m.replace(timer=m.timer + dt)
 
             mem_j = jax.tree.map(lambda x, j=j: x[:, j], memory)

@@ -1,0 +1,208 @@
+"""Every final policy of a league against every scripted opponent of the other role, and
+against evaders the project does not contain: does what the league learned generalize?
+
+    python benchmarks/generalization.py RUN [RUN ...] [--episodes 64] [--json] [--out FILE.md]
+
+For each league run: its warm-up policies (`iter0`) and its finals (`refined` if the league
+refined them, else the last round) play, per role, every registered script of the other role
+in both perceptions (`limited`, `omniscient`), plus two evaders written here and nowhere else
+(`external:jink`, random headings every 0.4–1.2 s at full speed; `external:flank`, which flies
+to a point behind the pursuer's camera: the paper's dash into the rear hemisphere), at
+nominal and at fully randomized dynamics. The best scripted pursuer's row is the baseline
+the targets compare with. Cells: the pursuer's in-FOV rate ± 95 % CI, and the share of
+episodes in which the pursuer (P) and the evader (E) left the arena (Wilson 95 % upper bound
+in the JSON). One batched match per policy and dynamics: arena b plays opponent b // episodes,
+episode k of every opponent from the same initial conditions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from agilepe.control import scripted as S
+from agilepe.control.perception import nearest_opponent
+from agilepe.env import PursuitEvasion, other
+from agilepe.eval.match import play
+from agilepe.eval.stats import mean_ci, wilson
+from agilepe.league.run import load_pools
+from agilepe.policies import PopulationPolicy, ScriptedPolicy, names, resolve
+
+
+def jink(ctx: S.Ctx, view, mem, key, speed):
+    """Full speed along a random horizontal heading, a new one every 0.4–1.2 s."""
+    k_dir, k_dt = jax.random.split(key)
+    due = mem.timer >= mem.waypoint[2]
+    angle = jax.random.uniform(k_dir, (), minval=-jnp.pi, maxval=jnp.pi)
+    fresh = jnp.array([jnp.cos(angle), jnp.sin(angle), mem.timer + 0.4])
+    fresh = fresh.at[2].add(jax.random.uniform(k_dt, (), maxval=0.8))
+    wp = jnp.where(due, fresh, mem.waypoint)
+    v = jnp.array([wp[0], wp[1], 0.0]) * speed + S._cruise(ctx, view)
+    threat, _, _, known = nearest_opponent(view)
+    return S.fly_velocity(
+        ctx, view, mem.replace(waypoint=wp), v, speed, S._watch(view, mem, threat, known)
+    )
+
+
+def flank(ctx: S.Ctx, view, mem, key, speed):
+    """Fly to 1.5 m behind the pursuer's camera axis, at its height, facing it."""
+    threat, _, _, known = nearest_opponent(view)
+    i = jnp.argmin(
+        jnp.where(view.opp_known, jnp.linalg.norm(view.opp_pos - view.pos, axis=-1), jnp.inf)
+    )
+    axis = view.opp_heading[i] * jnp.array([1.0, 1.0, 0.0])
+    axis = axis / jnp.maximum(jnp.linalg.norm(axis), 1e-6)
+    behind = view.opp_pos[i] - 1.5 * axis
+    lo, hi = S.safe_box(ctx.env)
+    target = jnp.clip(behind.at[2].set(view.opp_pos[i][2]), lo, hi)
+    v = S.goto_velocity(ctx, view, target, view.opp_vel[i])
+    v = jnp.where(known, v, S._cruise(ctx, view))
+    return S.fly_velocity(ctx, view, mem, v, speed, S._watch(view, mem, threat, known))
+
+
+@dataclass(frozen=True)
+class External(ScriptedPolicy):
+    """A behaviour written outside the registry, flown like any scripted policy."""
+
+    fn: object = None
+
+    @property
+    def behaviour(self):
+        return self.fn
+
+    @property
+    def label(self) -> str:
+        return f"external:{self.name}"
+
+
+EXTERNAL_EVADERS = (
+    External("jink", "evader", "limited", fn=jink),
+    External("flank", "evader", "omniscient", fn=flank),
+)
+
+
+def opponents_of(role: str) -> list:
+    """Every registered script of `role` in both perceptions, then (evaders) the externals."""
+    out = [resolve(n) for n in names(role)] + [resolve(f"{n}:omniscient") for n in names(role)]
+    return out + (list(EXTERNAL_EVADERS) if role == "evader" else [])
+
+
+def versus_all(env, policy, params, opponents, episodes, seed, randomization) -> list[dict]:
+    """`policy` against each of `opponents` (one role), `episodes` each: one summary per opponent."""
+    pop = PopulationPolicy(tuple(opponents))
+    idx = np.repeat(np.arange(len(opponents)), episodes)
+    mine, theirs = (params, {"index": idx})
+    p, e, pp, ep = (
+        (policy, pop, mine, theirs) if policy.role == "pursuer" else (pop, policy, theirs, mine)
+    )
+    r = play(
+        env,
+        p,
+        e,
+        jax.random.PRNGKey(seed),
+        len(opponents) * episodes,
+        pursuer_params=pp,
+        evader_params=ep,
+        env_params=env.default_params().replace(randomization=np.float32(randomization)),
+        ic_period=episodes,
+    )
+    rows = []
+    for j, opp in enumerate(opponents):
+        sl = slice(j * episodes, (j + 1) * episodes)
+        fov, ci = mean_ci(r["in_fov_rate"][sl])
+        row = {"opponent": opp.label, "in_fov_rate": fov, "in_fov_ci95": ci}
+        for k in ("pursuer_oob", "evader_oob"):
+            rate, _, hi = wilson(int(np.sum(r[k][sl])), episodes)
+            row.update({k: rate, f"{k}_hi95": hi})
+        rows.append(row)
+    return rows
+
+
+def evaluate(runs: list[str], episodes: int, seed: int) -> dict:
+    """All rows: {run, member, role, dynamics, opponent, in_fov_rate, …} and the baselines."""
+    rows, env = [], None
+    for run in runs:
+        cfg, pools = load_pools(run)
+        env = env or PursuitEvasion(cfg.train.env)
+        for role, (policy, pool) in pools.items():
+            names_ = pool.names()
+            final = "refined" if "refined" in names_ else names_[-1]
+            for member in dict.fromkeys(["iter0", final]):
+                params = pool.member_params(names_.index(member))
+                for dyn, strength in (("nominal", 0.0), ("randomized", 1.0)):
+                    for row in versus_all(
+                        env, policy, params, opponents_of(other(role)), episodes, seed, strength
+                    ):
+                        rows.append(
+                            {"run": run, "member": member, "role": role, "dynamics": dyn, **row}
+                        )
+    base = []
+    for name in names("pursuer"):
+        for dyn, strength in (("nominal", 0.0), ("randomized", 1.0)):
+            for row in versus_all(
+                env, resolve(name), None, opponents_of("evader"), episodes, seed, strength
+            ):
+                base.append({"member": name, "role": "pursuer", "dynamics": dyn, **row})
+    return {"episodes": episodes, "seed": seed, "rows": rows, "scripted_pursuers": base}
+
+
+def markdown(result: dict) -> str:
+    """One table per dynamics: rows policy (learned pursuers, the scripted pursuers, learned
+    evaders), columns the opponents of its role."""
+    out = []
+    for dyn in ("nominal", "randomized"):
+        for role in ("pursuer", "evader"):
+            rows = [r for r in result["rows"] if r["dynamics"] == dyn and r["role"] == role]
+            if role == "pursuer":
+                rows += [r for r in result["scripted_pursuers"] if r["dynamics"] == dyn]
+            if not rows:
+                continue
+            cols = list(dict.fromkeys(r["opponent"] for r in rows))
+            out.append(
+                f"**{role}s, {dyn} dynamics** ({result['episodes']} episodes per cell; "
+                "pursuer in-FOV ± 95 % CI; P / E: out of bounds)\n"
+            )
+            out.append("| policy | " + " | ".join(c.replace("scripted:", "") for c in cols) + " |")
+            out.append("| --- |" + " ---: |" * len(cols))
+            for who in dict.fromkeys((r.get("run", ""), r["member"]) for r in rows):
+                cells = {r["opponent"]: r for r in rows if (r.get("run", ""), r["member"]) == who}
+                label = f"{Path(who[0]).name}:{who[1]}" if who[0] else who[1]
+                fmt = lambda r: (
+                    f"{r['in_fov_rate']:.2f} ± {r['in_fov_ci95']:.2f}<br>"
+                    f"P {100 * r['pursuer_oob']:.0f} / E {100 * r['evader_oob']:.0f} %"
+                )
+                out.append(f"| {label} | " + " | ".join(fmt(cells[c]) for c in cols) + " |")
+            out.append("")
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("runs", nargs="+", help="league run directories")
+    ap.add_argument("--episodes", type=int, default=64, help="episodes per (policy, opponent)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", action="store_true", help="print the rows as JSON")
+    ap.add_argument("--out", help="also write the markdown tables here")
+    args = ap.parse_args(argv)
+    if args.episodes < 2:
+        ap.error("--episodes must be at least 2 (a confidence interval needs two)")
+    for r in args.runs:
+        if not Path(r, "league.yaml").exists():
+            ap.error(f"{r}: not a league run (no league.yaml)")
+    result = evaluate(args.runs, args.episodes, args.seed)
+    text = markdown(result)
+    if args.out:
+        Path(args.out).write_text(text + "\n")
+    print(json.dumps(result) if args.json else text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
