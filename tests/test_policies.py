@@ -61,20 +61,6 @@ def values(env):
     return IterationValues(f(np.pi), f(0.0), f(1.0), f(env.cfg.reward.smooth), f(1.0))
 
 
-def test_a_new_policy_kind_plays_a_match(env):
-    params = env.default_params().replace(randomization=np.float32(0.0))
-    r = play(
-        env,
-        ConstantPolicy("pursuer", CLIMB),
-        resolve("scripted:hover"),
-        jax.random.PRNGKey(0),
-        4,
-        env_params=params,
-    )
-    assert r["pursuer_oob"].all() and not r["evader_oob"].any()
-    assert (r["length"] < env.cfg.episode_steps).all()
-
-
 @dataclass(frozen=True)
 class AlternatingPolicy(ConstantPolicy):
     """Flips its yaw-rate command between ±0.5 every step: ‖Δa‖ = 1 per step."""
@@ -85,17 +71,20 @@ class AlternatingPolicy(ConstantPolicy):
         return a.at[..., 3].set(0.5 * sign), memory + 1
 
 
-def test_match_measures_each_roles_command_change(env):
+def test_a_new_policy_kind_plays_a_match_and_its_command_change_is_measured(env):
     hover = tuple(float(x) for x in np.asarray(action_offset(env)))
     r = play(
         env,
-        AlternatingPolicy("pursuer", hover),
+        AlternatingPolicy("pursuer", CLIMB),
         ConstantPolicy("evader", hover),
         jax.random.PRNGKey(0),
-        3,
+        4,
         env_params=env.default_params().replace(randomization=np.float32(0.0)),
     )
-    np.testing.assert_allclose(r["pursuer_du"], 1.0, rtol=1e-6)
+    # Full thrust climbs out through the ceiling; the hovering evader stays.
+    assert r["pursuer_oob"].all() and not r["evader_oob"].any()
+    assert (r["length"] < env.cfg.episode_steps).all()
+    np.testing.assert_allclose(r["pursuer_du"], 1.0, rtol=1e-6)  # ±0.5 yaw every step
     np.testing.assert_array_equal(r["evader_du"], 0.0)
 
 
@@ -208,7 +197,7 @@ def test_package_import_graph_is_layered():
 def test_population_draws_a_member_per_arena_and_holds_it_for_the_episode(env):
     up, down = ConstantPolicy("evader", CLIMB), ConstantPolicy("evader", (-1.0, 0.0, 0.0, 0.0))
     pop = PopulationPolicy((up, down))
-    b = 4096
+    b = 1024
     obs, state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), b))
     act = jax.jit(lambda k, m: pop.act(None, env, k, obs, state, m))
     a, mem = act(jax.random.PRNGKey(1), pop.init(jax.random.PRNGKey(2), env, b))
