@@ -27,6 +27,12 @@ def place(env, state, pos, yaw=None, vel=None):
     return state.replace(drones=d.replace(pos=pos, quat=quat, vel=vel))
 
 
+def axes_of(quat):
+    """The expected attitude entry, by rotating the unit vectors: body x, then body z."""
+    ex, ez = jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 0.0, 1.0])
+    return np.concatenate([np.asarray(Q.rotate(quat, ex)), np.asarray(Q.rotate(quat, ez))])
+
+
 def hover(env):
     return jnp.broadcast_to(hover_action(env.cfg.sim), (env.num_agents, 4))
 
@@ -51,6 +57,70 @@ def test_layout_is_contiguous_and_names_own_state(env):
     assert env.describe_observation()[0] == ("own_pos", 0, 3)
 
 
+def test_layout_names_the_opponent_attitude_window(env):
+    cfg = env.cfg
+    lay = env.obs_layout
+    assert lay["opp0_attitude"].start == lay["opp0_history"].stop
+    assert lay["opp0_attitude"].stop - lay["opp0_attitude"].start == O.ATTITUDE * cfg.history
+    # 10 own state + 4·3 commands + (7 + 6)·5 window + 2 + 5·2 obstacles.
+    assert env.obs_dim == 99
+
+
+def test_opponent_attitude_is_seen_or_masked_exactly():
+    """Hand-made scenes: seen, outside the cone, occluded; the slice holds the opponent's true
+    body axes (world frame, like the relative position) or exactly the mask value."""
+    cfg = EnvConfig(num_obstacles=1, mask_value=-3.0)
+    env = PursuitEvasion(cfg)
+    _, state = env.reset(jax.random.PRNGKey(21))
+    far = jnp.array([[10.0, 10.0, 0.01, 0.1]])  # a cylinder outside the arena, blocks nothing
+    tilted = Q.from_euler(jnp.float32(0.3), jnp.float32(-0.2), jnp.float32(1.0))
+    level_fwd = Q.from_euler(jnp.float32(0.0), jnp.float32(0.0), jnp.float32(0.0))
+
+    def scene(pos, quats, obstacles):
+        d = state.drones
+        s = state.replace(
+            obstacles=obstacles,
+            drones=d.replace(
+                pos=jnp.asarray(pos, jnp.float32), quat=jnp.stack(quats), vel=jnp.zeros((2, 3))
+            ),
+        )
+        # The window is filled by a real step (perception after integration), so read the
+        # attitude the drones end the step with.
+        stepped, _, done, _ = jax.jit(env.advance)(s, hover(env))
+        assert not bool(done)
+        obs = env.observe(stepped)
+        return obs, stepped
+
+    lay = env.obs_layout
+    # The pursuer at the origin looks along +x at the evader 2 m ahead; the evader, tilted and
+    # yawed 1 rad, has the pursuer behind its camera.
+    obs, s = scene([[0.0, 0.0, 1.5], [2.0, 0.0, 1.5]], [level_fwd, tilted], far)
+    att_p = np.asarray(obs[0, lay["opp0_attitude"]])[: O.ATTITUDE]
+    np.testing.assert_allclose(att_p, axes_of(s.drones.quat[1]), atol=1e-6)
+    assert float(obs[0, lay["opp0_history"]][6]) == 1.0
+    # Consistent with the relative position: −rel·x_B/|rel| is the evader's view cosine on the
+    # pursuer, here negative (the pursuer is outside the evader's cone).
+    rel = np.asarray(obs[0, lay["opp0_history"]])[:3]
+    cos_view = -rel @ att_p[:3] / np.linalg.norm(rel)
+    assert cos_view < np.cos(np.radians(cfg.fov_half_angle))
+    att_e = np.asarray(obs[1, lay["opp0_attitude"]])[: O.ATTITUDE]
+    assert float(obs[1, lay["opp0_history"]][6]) == 0.0
+    np.testing.assert_array_equal(att_e, np.full(O.ATTITUDE, -3.0, np.float32))
+    # Both face each other, a cylinder between them: occluded, both masked.
+    facing = Q.from_euler(jnp.float32(0.0), jnp.float32(0.0), jnp.float32(np.pi))
+    wall = jnp.array([[1.0, 0.0, 0.3, 3.0]])
+    obs, s = scene([[0.0, 0.0, 1.5], [2.0, 0.0, 1.5]], [level_fwd, facing], wall)
+    for i in (0, 1):
+        assert float(obs[i, lay["opp0_history"]][6]) == 0.0
+        assert np.all(np.asarray(obs[i, lay["opp0_attitude"]])[: O.ATTITUDE] == -3.0)
+    # The same scene without the cylinder: both seen, each holds the other's axes.
+    obs, s = scene([[0.0, 0.0, 1.5], [2.0, 0.0, 1.5]], [level_fwd, facing], far)
+    for i, j in ((0, 1), (1, 0)):
+        got = np.asarray(obs[i, lay["opp0_attitude"]])[: O.ATTITUDE]
+        np.testing.assert_allclose(got, axes_of(s.drones.quat[j]), atol=1e-6)
+        assert float(obs[i, lay["opp0_history"]][6]) == 1.0
+
+
 def test_mask_follows_visibility_step_by_step(env, step):
     cfg = env.cfg
     obs, state = env.reset(jax.random.PRNGKey(1))
@@ -62,12 +132,14 @@ def test_mask_follows_visibility_step_by_step(env, step):
     key = jax.random.PRNGKey(2)
     seen_counts = {True: 0, False: 0}
     prev_hist = np.asarray(obs[:, env.obs_layout["opp0_history"]])
+    prev_att = np.asarray(obs[:, env.obs_layout["opp0_attitude"]])
     for _ in range(150):
         key, ka, ks = jax.random.split(key, 3)
         actions = sweep + 0.02 * jax.random.normal(ka, (2, 4))
         obs, state, _, done, _ = step(ks, state, actions)
         if bool(done):
             prev_hist = np.asarray(obs[:, env.obs_layout["opp0_history"]])
+            prev_att = np.asarray(obs[:, env.obs_layout["opp0_attitude"]])
             continue
         d = state.drones
         for i, j in ((0, 1), (1, 0)):
@@ -75,18 +147,23 @@ def test_mask_follows_visibility_step_by_step(env, step):
                 in_cone(d.pos[i], d.quat[i], d.pos[j], math.radians(70), cfg.detection_range)
             ) and not bool(segment_blocked(d.pos[i], d.pos[j], state.obstacles))
             h = np.asarray(obs[i, env.obs_layout["opp0_history"]])
+            att = np.asarray(obs[i, env.obs_layout["opp0_attitude"]])
             newest = h[: O.ENTRY]
             assert newest[6] == float(vis)
             if vis:
                 np.testing.assert_allclose(newest[:3], np.asarray(d.pos[j] - d.pos[i]), atol=1e-5)
                 np.testing.assert_allclose(newest[3:6], np.asarray(d.vel[j] - d.vel[i]), atol=1e-5)
+                np.testing.assert_allclose(att[: O.ATTITUDE], axes_of(d.quat[j]), atol=1e-5)
                 assert float(obs[i, env.obs_layout["opp0_since_seen"]][0]) == 0.0
             else:
                 assert np.all(newest[:6] == cfg.mask_value)
+                assert np.all(att[: O.ATTITUDE] == cfg.mask_value)
             seen_counts[vis] += 1
             # Older entries are the previous observation's, shifted by one.
             np.testing.assert_array_equal(h[O.ENTRY :], prev_hist[i, : -O.ENTRY])
+            np.testing.assert_array_equal(att[O.ATTITUDE :], prev_att[i, : -O.ATTITUDE])
         prev_hist = np.asarray(obs[:, env.obs_layout["opp0_history"]])
+        prev_att = np.asarray(obs[:, env.obs_layout["opp0_attitude"]])
     assert seen_counts[True] > 0 and seen_counts[False] > 0
 
 
@@ -258,6 +335,9 @@ def test_global_state_is_documented_size(env):
     assert g.shape == (env.num_agents, env.global_state_dim)
     np.testing.assert_array_equal(g[:, -env.num_agents :], np.eye(env.num_agents))
     np.testing.assert_array_equal(g[0, :3], state.drones.pos[0])
+    # Every agent's attitude is in the critic's state, unmasked: rows of 14 per agent.
+    for i in range(env.num_agents):
+        np.testing.assert_array_equal(g[0, 14 * i + 3 : 14 * i + 7], state.drones.quat[i])
 
 
 def test_episode_metrics_on_a_scripted_episode():

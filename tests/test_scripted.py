@@ -82,7 +82,11 @@ def _hidden_rear_scene(evader_offset):
     d = state.drones
     pos = jnp.array([[0.0, 0.0, 1.5], [-2.0, 0.0, 1.5]]) + jnp.array([[0, 0, 0], evader_offset])
     d = d.replace(pos=pos, vel=jnp.zeros((2, 3)), quat=Q.identity((2,)))
-    state = state.replace(drones=d, history=jnp.zeros_like(state.history))
+    state = state.replace(
+        drones=d,
+        history=jnp.zeros_like(state.history),
+        opp_attitude=jnp.zeros_like(state.opp_attitude),
+    )
     return ENV.observe(state), state
 
 
@@ -138,7 +142,11 @@ def test_limited_evader_ignores_hidden_pursuer():
         vel=jnp.zeros((2, 3)),
         quat=Q.identity((2,)),  # the evader faces +x: the pursuer is behind it
     )
-    state = state.replace(drones=d, history=jnp.zeros_like(state.history))
+    state = state.replace(
+        drones=d,
+        history=jnp.zeros_like(state.history),
+        opp_attitude=jnp.zeros_like(state.opp_attitude),
+    )
     moved = state.replace(drones=d.replace(pos=d.pos.at[0].set(jnp.array([-1.5, 0.8, 1.2]))))
     outs = []
     for name in ("scripted:flee", "scripted:flee:omniscient"):
@@ -154,3 +162,35 @@ def test_limited_evader_ignores_hidden_pursuer():
         outs.append(acts)
     np.testing.assert_array_equal(outs[0][0], outs[0][1])
     assert np.max(np.abs(outs[1][0] - outs[1][1])) > 1e-3
+
+
+def test_limited_view_reads_a_seen_opponents_camera_axis():
+    """While the pursuer is seen, the limited view holds its true camera axis (from the
+    attitude window); once it is hidden, the cautious guess: it looks at the evader."""
+    from agilepe.control.perception import unit, view_from_observation
+
+    _, state = ENV.reset(jax.random.PRNGKey(3))
+    # The evader at +x faces the pursuer (yaw π); the pursuer looks 0.5 rad off to the side.
+    quat = jnp.stack([Q.from_euler(0.0, 0.2, 0.5), Q.from_euler(0.0, 0.0, jnp.pi)]).astype(
+        jnp.float32
+    )
+    d = state.drones.replace(
+        pos=jnp.array([[-1.0, 0.0, 1.5], [1.0, 0.0, 1.5]]), vel=jnp.zeros((2, 3)), quat=quat
+    )
+    stepped, _, _, _ = ENV.advance(state.replace(drones=d), jnp.zeros((2, 4)))
+    obs = ENV.observe(stepped)
+    view = view_from_observation(ENV, obs[1])
+    assert bool(view.opp_visible[0])
+    true_axis = Q.rotate(stepped.drones.quat[0], jnp.array([1.0, 0.0, 0.0]))
+    np.testing.assert_allclose(np.asarray(view.opp_heading[0]), np.asarray(true_axis), atol=1e-5)
+    assert float(jnp.dot(true_axis, unit(view.pos - view.opp_pos[0]))) < 0.95  # not the guess
+    # The evader turned away: the pursuer is hidden and the guess takes over.
+    away = stepped.replace(
+        drones=stepped.drones.replace(quat=stepped.drones.quat.at[1].set(Q.identity()))
+    )
+    hidden, _, _, _ = ENV.advance(away, jnp.zeros((2, 4)))
+    view = view_from_observation(ENV, ENV.observe(hidden)[1])
+    assert not bool(view.opp_visible[0])
+    np.testing.assert_allclose(
+        np.asarray(view.opp_heading[0]), np.asarray(unit(view.pos - view.opp_pos[0])), atol=1e-6
+    )

@@ -3,7 +3,9 @@
 Two perception settings:
 
 - ``limited``: built from the agent's own observation vector only, i.e. what its cone shows.
-  A lost opponent keeps its last-seen estimate (position and velocity held, age counting up).
+  A lost opponent keeps its last-seen estimate (position and velocity held, age counting up);
+  its camera axis is read from the observation while it is seen, and assumed to point at this
+  agent once it is lost (the cautious guess).
 - ``omniscient``: the true opponent states, read from the environment state.
 
 Both give the same :class:`View`, so every behaviour runs under either setting, and a
@@ -17,7 +19,7 @@ import jax.numpy as jnp
 from flax import struct
 from jax import Array
 
-from agilepe.env.observation import ENTRY
+from agilepe.env.observation import ATTITUDE, ENTRY
 from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion, take
 from agilepe.sim import quaternion as Q
 
@@ -37,7 +39,8 @@ class View:
     opp_vel: Array
     """Opponents' velocities (O, 3), as opp_pos."""
     opp_heading: Array
-    """Opponents' camera axes (O, 3); limited perception assumes they look at this agent."""
+    """Opponents' camera axes (O, 3); limited perception reads them while the opponent is
+    seen and assumes a lost opponent looks at this agent."""
     opp_visible: Array
     """Seen this step (O,)."""
     opp_known: Array
@@ -111,19 +114,21 @@ def view_from_observation(env: PursuitEvasion, obs: Array) -> View:
     rows = []
     for o in range(cfg.max_opponents):
         newest = obs[lay[f"opp{o}_history"]][:ENTRY]
+        axes = obs[lay[f"opp{o}_attitude"]][:ATTITUDE]
         present = obs[lay[f"opp{o}_present"]][0] > 0.5
-        rows.append((newest[:3], newest[3:6], (newest[6] > 0.5) & present))
+        rows.append((newest[:3], newest[3:6], (newest[6] > 0.5) & present, axes[:3]))
     rel_p = jnp.stack([r[0] for r in rows])
     rel_v = jnp.stack([r[1] for r in rows])
     visible = jnp.stack([r[2] for r in rows])
     opp_pos = pos + rel_p
+    seen_axis = jnp.stack([r[3] for r in rows])
     return View(
         pos=pos,
         quat=quat,
         vel=vel,
         opp_pos=opp_pos,
         opp_vel=vel + rel_v,
-        opp_heading=unit(pos - opp_pos),
+        opp_heading=jnp.where(visible[:, None], seen_axis, unit(pos - opp_pos)),
         opp_visible=visible,
         opp_known=visible,
         opp_age=jnp.zeros(cfg.max_opponents),

@@ -8,6 +8,10 @@ Per agent, in this order (the layout below names a slice for every part):
     opp{o}_history (7·H)                           last H steps, newest first, each
                                                    [rel pos (3), rel vel (3), visible flag];
                                                    rel entries = mask_value when not visible
+    opp{o}_attitude (6·H)                          the same H steps, newest first, each the
+                                                   opponent's body axes [x_B (3), z_B (3)]:
+                                                   its camera axis and its thrust axis;
+                                                   mask_value when not visible
     opp{o}_since_seen (1)                          seconds since last visible (capped at 10 s)
     opp{o}_present (1)                             1 if the slot holds an opponent (N-vs-M padding)
   for each teammate slot (max(N, M) − 1 slots):
@@ -15,13 +19,20 @@ Per agent, in this order (the layout below names a slice for every part):
   for each observed obstacle (the nearest first):
     obstacle{k} (5)                                [rel x, rel y, radius, height, present]
 
-Relative quantities are world-frame `other − self`. Opponent slot o holds evader o for a pursuer
-and pursuer o for an evader. A deployment runtime builds the same vector with the same layout.
+Relative quantities are world-frame `other − self`, and the opponent's body axes are in the same
+world-aligned frame, so the policy compares the opponent's camera axis with the line of sight
+directly (−rel pos · x_B / |rel pos| is the cosine of its view angle on the observer). Two columns
+of the rotation matrix are a continuous attitude code (a quaternion is not: q and −q are one
+attitude) and the third column is their cross product. The attitude entry of step k shares the
+visible flag of history entry k. Opponent slot o holds evader o for a pursuer and pursuer o for
+an evader. A deployment runtime builds the same vector with the same layout.
 """
 
 from __future__ import annotations
 
+import jax.numpy as jnp
 import numpy as np
+from jax import Array
 
 from agilepe.env.config import EnvConfig
 
@@ -30,6 +41,28 @@ SINCE_SEEN_CAP = 10.0
 
 ENTRY = 7
 """Numbers per opponent history entry: rel pos (3), rel vel (3), visible flag (1)."""
+
+ATTITUDE = 6
+"""Numbers per opponent attitude entry: body x axis (3) and body z axis (3), world frame."""
+
+
+def body_axes(quat: Array) -> Array:
+    """Attitude entry (…, 6) of unit quaternions (…, 4): body x and z axes in world coordinates.
+
+    Columns 0 and 2 of R_B^W, written out: building the full matrix costs a CPU pass more.
+    """
+    w, x, y, z = (quat[..., i] for i in range(4))
+    return jnp.stack(
+        [
+            1 - 2 * (y * y + z * z),
+            2 * (x * y + w * z),
+            2 * (x * z - w * y),
+            2 * (x * z + w * y),
+            2 * (y * z - w * x),
+            1 - 2 * (x * x + y * y),
+        ],
+        axis=-1,
+    )
 
 
 def layout(cfg: EnvConfig) -> dict[str, slice]:
@@ -43,6 +76,7 @@ def layout(cfg: EnvConfig) -> dict[str, slice]:
     for o in range(cfg.max_opponents):
         parts += [
             (f"opp{o}_history", ENTRY * cfg.history),
+            (f"opp{o}_attitude", ATTITUDE * cfg.history),
             (f"opp{o}_since_seen", 1),
             (f"opp{o}_present", 1),
         ]

@@ -75,6 +75,9 @@ class EnvState:
     """Opponent history (A, O, H·7), newest entry first, masked where not visible.
 
     Kept flat: a 4-D window costs XLA's CPU concatenation several times more to lay out."""
+    opp_attitude: Array
+    """Opponent attitude window (A, O, H·6): body x and z axes, newest first, masked like
+    `history` (its entries share the history's visible flags)."""
     since_seen: Array
     """Seconds since each opponent slot was last visible (A, O)."""
     t: Array
@@ -178,6 +181,9 @@ class PursuitEvasion:
             history=jnp.tile(
                 jnp.array([cfg.mask_value] * 6 + [0.0], jnp.float32), (a, o, cfg.history)
             ),
+            opp_attitude=jnp.full(
+                (a, o, observation.ATTITUDE * cfg.history), cfg.mask_value, jnp.float32
+            ),
             since_seen=jnp.full((a, o), observation.SINCE_SEEN_CAP),
             t=jnp.int32(0),
             stats=EpisodeStats(
@@ -208,21 +214,26 @@ class PursuitEvasion:
         return tgt, vis_obs, vis_nom
 
     def _perceive(self, state: EnvState, vis_obs: Array) -> EnvState:
-        """Push this step's (masked) opponent entries into the history window."""
+        """Push this step's (masked) opponent entries into the history and attitude windows."""
         d = state.drones
         opp = self._tables["opp"]
         rel = jnp.concatenate(
             [take(d.pos, opp) - d.pos[:, None], take(d.vel, opp) - d.vel[:, None]], axis=-1
         )
-        rel = jnp.where(vis_obs[..., None], rel, self.cfg.mask_value)
-        entry = jnp.concatenate([rel, vis_obs[..., None].astype(rel.dtype)], axis=-1)
+        seen = vis_obs[..., None]
+        rel = jnp.where(seen, rel, self.cfg.mask_value)
+        entry = jnp.concatenate([rel, seen.astype(rel.dtype)], axis=-1)
         history = jnp.concatenate([entry, state.history[..., : -observation.ENTRY]], axis=-1)
+        axes = jnp.where(seen, observation.body_axes(take(d.quat, opp)), self.cfg.mask_value)
+        attitude = jnp.concatenate(
+            [axes, state.opp_attitude[..., : -observation.ATTITUDE]], axis=-1
+        )
         since = jnp.where(
             vis_obs,
             0.0,
             jnp.minimum(state.since_seen + self.cfg.sim.control_dt, observation.SINCE_SEEN_CAP),
         )
-        return state.replace(history=history, since_seen=since)
+        return state.replace(history=history, opp_attitude=attitude, since_seen=since)
 
     # ----- observation ------------------------------------------------------------------
 
@@ -234,7 +245,12 @@ class PursuitEvasion:
         parts = [d.pos, d.quat, d.vel, state.commands.reshape(a, -1)]
         present = t["opp_ok"].astype(jnp.float32)
         for o in range(cfg.max_opponents):
-            parts += [state.history[:, o], state.since_seen[:, o : o + 1], present[:, o : o + 1]]
+            parts += [
+                state.history[:, o],
+                state.opp_attitude[:, o],
+                state.since_seen[:, o : o + 1],
+                present[:, o : o + 1],
+            ]
         if cfg.max_opponents > 1:
             mate = t["mate"]
             rel = jnp.concatenate(
@@ -281,6 +297,8 @@ class PursuitEvasion:
 
         Shared part: every agent's pos (3), quat (4), vel (3) and last action (4), in agent
         order; every obstacle's [x, y, radius, height]; the elapsed fraction of the time limit.
+        Every attitude is here unmasked (the quaternions), so the critic sees what the masked
+        opponent attitude windows of the observations hide.
         """
         d = state.drones
         shared = jnp.concatenate(
