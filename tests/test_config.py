@@ -1,6 +1,7 @@
 """Config validation messages, YAML round trip, overrides, field documentation."""
 
 import dataclasses
+import math
 
 import pytest
 
@@ -22,8 +23,15 @@ from agilepe.sim.config import ActuatorConfig, RandomizationConfig, SimConfig
             {"randomization": {"rate_gain_error": "big"}},
             "randomization.rate_gain_error must be a number",
         ),
-        ({"rate_max": [1, 2]}, "rate_max must have 3 entries"),
-        ({"rate_max": [1, 2, 0]}, "rate_max = (1.0, 2.0, 0.0) is out of range: must be in (0, 50]"),
+        ({"roll_rate_max": 0.0}, "roll_rate_max = 0.0 is out of range: must be in (0, 31.4159]"),
+        (
+            {"pitch_rate_max": 40.0},
+            "pitch_rate_max = 40.0 is out of range: must be in (0, 31.4159]",
+        ),
+        ({"yaw_rate_max": -1.0}, "yaw_rate_max = -1.0 is out of range: must be in (0, 31.4159]"),
+        ({"yaw_rate_max": [1, 2]}, "yaw_rate_max must be a number"),
+        ({"rate_max": [1, 2, 3]}, "unknown field rate_max"),
+        ({"thrust_max": 0.0}, "thrust_max = 0.0 is out of range: must be in (0, 200]"),
         ({"thrust_min": 30.0}, "thrust_min = 30.0 must be below thrust_max"),
         (
             {"randomization": {"drag_range": [0.5, 0.1]}},
@@ -61,8 +69,8 @@ def test_yaml_round_trip_and_partial_files(tmp_path):
 
 
 def test_overrides():
-    cfg = override(SimConfig(), ["actuator.smoothing=0.01", "rate_max=[1, 1, 2]"])
-    assert cfg.actuator.smoothing == 0.01 and cfg.rate_max == (1.0, 1.0, 2.0)
+    cfg = override(SimConfig(), ["actuator.smoothing=0.01", "yaw_rate_max=2", "roll_rate_max=1"])
+    assert cfg.actuator.smoothing == 0.01 and cfg.rate_max == (1.0, math.pi, 2.0)
     with pytest.raises(ConfigError, match="unknown field actuator.nope"):
         override(SimConfig(), ["actuator.nope=1"])
     with pytest.raises(ConfigError, match="substeps = -3 is out of range"):
@@ -81,3 +89,17 @@ def test_every_field_has_a_docstring(cls):
     docs = field_docs(cls)
     missing = [f.name for f in dataclasses.fields(cls) if not docs.get(f.name)]
     assert not missing
+
+
+def test_command_limits_keep_their_defaults_and_name_their_px4_parameter():
+    cfg = SimConfig()
+    assert (cfg.thrust_min, cfg.thrust_max) == (0.0, 2.5 * 9.81)
+    assert cfg.rate_max == (math.pi, math.pi, math.pi)
+    docs = field_docs(SimConfig)
+    for name, param in (
+        ("roll_rate_max", "MC_ROLLRATE_MAX"),
+        ("pitch_rate_max", "MC_PITCHRATE_MAX"),
+        ("yaw_rate_max", "MC_YAWRATE_MAX"),
+        ("thrust_max", "MPC_THR_HOVER"),
+    ):
+        assert param in docs[name], name

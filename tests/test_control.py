@@ -77,3 +77,24 @@ def test_converges_from_an_offset_with_the_longest_delays():
     _, (pos, vel) = fly(cfg, policy, steps=int(10.0 / cfg.control_dt), pos=(0.7, 1.2, 1.8), n=2)
     assert float(jnp.max(jnp.linalg.norm(pos[-60:] - ref, axis=-1))) < 0.02
     assert float(jnp.max(jnp.linalg.norm(vel, axis=-1))) < 3.0
+
+
+def test_controller_respects_each_configured_limit():
+    """Per-axis rate limits and the thrust limit come from the config, not from constants."""
+    from agilepe.control.geometric import accelerate
+    from agilepe.sim.commands import action_to_ctbr
+
+    cfg = SimConfig(roll_rate_max=0.5, pitch_rate_max=0.8, yaw_rate_max=0.2, thrust_max=12.0)
+    quat = Q.identity()
+    accel = jnp.array([15.0, -15.0, 5.0])  # a hard diagonal tilt: roll and pitch errors ~0.8 rad
+    thrust, rates = acceleration_to_ctbr(quat, accel, jnp.float32(3.0), cfg, CTRL)
+    limits = jnp.asarray(cfg.rate_max)
+    assert float(thrust) <= 12.0
+    assert bool(jnp.all(jnp.abs(rates) <= limits + 1e-6))
+    # Errors this large saturate every axis at its own limit.
+    assert bool(jnp.allclose(jnp.abs(rates), limits, rtol=1e-6)), rates
+    # A commanded yaw rate above the limit (the spinning script's) is held at it.
+    a = accelerate(quat, accel, jnp.float32(0.0), cfg, CTRL, yaw_rate=jnp.float32(3.0))
+    t, w = action_to_ctbr(a, cfg)
+    assert abs(float(w[2]) - 0.2) < 1e-6 and float(t) <= 12.0 + 1e-5
+    assert abs(float(w[0])) <= 0.5 + 1e-6 and abs(float(w[1])) <= 0.8 + 1e-6

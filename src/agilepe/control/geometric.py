@@ -101,6 +101,6 @@ def accelerate(
     accel = accel * jnp.minimum(1.0, ctrl.max_acceleration / jnp.maximum(n, 1e-9))
     thrust, rates = acceleration_to_ctbr(quat, accel, yaw, sim_cfg, ctrl)
     if yaw_rate is not None:
-        limit = sim_cfg.rate_max[2]
+        limit = sim_cfg.yaw_rate_max
         rates = rates.at[..., 2].set(jnp.clip(yaw_rate, -limit, limit))
     return ctbr_to_action(thrust, rates, sim_cfg)

@@ -60,13 +60,32 @@ class SimConfig(Validated):
     gravity: float = bounded(G, 0.0, 100.0)
     """Gravitational acceleration g (m/s²), along world −z."""
     thrust_min: float = bounded(0.0, 0.0, 200.0)
-    """Smallest mass-normalized collective thrust T_min (m/s²)."""
+    """Smallest mass-normalized collective thrust T_min (m/s²).
+
+    0 is the bottom of PX4's normalized thrust command (SET_ATTITUDE_TARGET thrust ∈ [0, 1]);
+    the motors' idle thrust on a real vehicle lies a little above it."""
     thrust_max: float = bounded(2.5 * G, 0.0, 200.0, lo_open=True)
-    """Largest mass-normalized collective thrust T_max (m/s²)."""
-    rate_max: tuple[float, float, float] = bounded(
-        (math.pi, math.pi, math.pi), 0.0, 50.0, lo_open=True
-    )
-    """Body-rate limits ω_max (rad/s) for roll, pitch, yaw."""
+    """Largest mass-normalized collective thrust T_max (m/s²).
+
+    Our choice, not a PX4 parameter: it is the airframe's thrust-to-weight ratio (2.5 here, a
+    conservative figure for an agile indoor quadrotor) times g. PX4 takes thrust normalized to
+    full throttle; the deployment maps T onto it through the hover thrust (MPC_THR_HOVER)."""
+    roll_rate_max: float = bounded(math.pi, 0.0, 10 * math.pi, lo_open=True)
+    """Body roll-rate limit ω_x,max (rad/s): a = ±1 commands ±this.
+
+    PX4's counterpart is MC_ROLLRATE_MAX, the limit its attitude controller puts on the roll
+    rate it asks for (default 220°/s ≈ 3.84 rad/s, at most 1800°/s, this field's upper bound).
+    Our π rad/s (180°/s) stays inside the stock default; whether a higher limit helps agile
+    flight is for a measurement to decide."""
+    pitch_rate_max: float = bounded(math.pi, 0.0, 10 * math.pi, lo_open=True)
+    """Body pitch-rate limit ω_y,max (rad/s).
+
+    PX4: MC_PITCHRATE_MAX (default 220°/s ≈ 3.84 rad/s); π rad/s for the same reason as roll."""
+    yaw_rate_max: float = bounded(math.pi, 0.0, 10 * math.pi, lo_open=True)
+    """Body yaw-rate limit ω_z,max (rad/s).
+
+    PX4: MC_YAWRATE_MAX (default 200°/s ≈ 3.49 rad/s; yaw has the least control authority of
+    the three axes); our π rad/s stays inside it."""
     actuator: ActuatorConfig = nested(ActuatorConfig)
     """Actuator response model."""
     randomization: RandomizationConfig = nested(RandomizationConfig)
@@ -78,6 +97,11 @@ class SimConfig(Validated):
             raise ConfigError(
                 f"thrust_min = {self.thrust_min} must be below thrust_max = {self.thrust_max}"
             )
+
+    @property
+    def rate_max(self) -> tuple[float, float, float]:
+        """Body-rate limits (roll, pitch, yaw) in rad/s, as one triple for the command map."""
+        return (self.roll_rate_max, self.pitch_rate_max, self.yaw_rate_max)
 
     @property
     def sub_dt(self) -> float:
