@@ -1,4 +1,4 @@
-"""Actuator response: delay, smoothing, gains; randomization ranges."""
+"""Actuator response: delay, smoothing, gains, in-episode noise and delay walk; randomization."""
 
 import math
 
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from agilepe import sim
+from agilepe.sim import actuator, randomization
 from agilepe.sim import quaternion as Q
-from agilepe.sim import randomization
 from agilepe.sim.config import ActuatorConfig, RandomizationConfig, SimConfig
 from agilepe.sim.maneuvers import response_delay, time_constant
 
@@ -54,8 +54,17 @@ def test_step_shows_smoothing_time_constant():
     np.testing.assert_allclose(applied[start : start + 20, 0, 0], expected, rtol=1e-5)
 
 
+EPISODE_ONLY = RandomizationConfig(
+    thrust_gain_noise=0.0,
+    rate_gain_noise=0.0,
+    thrust_delay_fluctuation=0.0,
+    rate_delay_fluctuation=0.0,
+)
+"""Randomization with the per-episode draw alone (no in-episode noise or delay walk)."""
+
+
 def test_each_drone_sees_its_own_sampled_delay_and_gain():
-    cfg = SimConfig()
+    cfg = SimConfig(randomization=EPISODE_ONLY)
     s, cmds, applied = step_response(cfg, 0, strength=1.0, key=4, n=16, steps=30)
     for i in range(16):
         measured = response_delay(cmds[:, i, 0], applied[:, i, 0], cfg.substeps, cfg.sub_dt)
@@ -102,12 +111,22 @@ def test_strength_scales_ranges_and_zero_is_nominal():
     key = jax.random.PRNGKey(1)
     zero = randomization.sample(key, cfg, (1000,), strength=0.0)
     nominal = randomization.nominal(cfg, (1000,))
-    for a, b in zip(jax.tree.leaves(zero), jax.tree.leaves(nominal)):
+    for a, b in zip(
+        jax.tree.leaves(zero.replace(seed=0)), jax.tree.leaves(nominal.replace(seed=0))
+    ):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     half = randomization.sample(key, cfg, (5000,), strength=0.5)
-    err = cfg.randomization.rate_gain_error * 0.5
+    r = cfg.randomization
+    err = r.rate_gain_error * 0.5
     assert float(jnp.max(jnp.abs(half.rate_gain - 1))) <= err + 1e-6
     assert float(jnp.max(jnp.abs(half.rate_gain - 1))) > 0.9 * err
+    # The in-episode amplitudes scale too: noise linearly, the walk bound in whole sub-steps.
+    np.testing.assert_allclose(np.asarray(half.thrust_noise), 0.5 * r.thrust_gain_noise)
+    np.testing.assert_allclose(np.asarray(half.rate_noise), 0.5 * r.rate_gain_noise)
+    walk = round(0.5 * r.thrust_delay_fluctuation * cfg.actuator.thrust_delay / cfg.sub_dt)
+    assert np.all(np.asarray(half.thrust_walk) == walk)
+    full = randomization.sample(key, cfg, (5000,), strength=1.0)
+    assert len(np.unique(np.asarray(full.seed))) > 4990  # 32-bit seeds, nearly all distinct
 
 
 def test_randomization_off_means_nominal():
@@ -127,7 +146,132 @@ def test_sampled_values_are_visible_in_state():
         "rate_gain",
         "thrust_delay_s",
         "rate_delay_s",
+        "thrust_noise",
+        "rate_noise",
+        "thrust_delay_walk_s",
+        "rate_delay_walk_s",
     }
     np.testing.assert_allclose(
         np.asarray(d["thrust_delay_s"]), np.asarray(s.params.thrust_delay) * cfg.sub_dt
     )
+
+
+# ----- in-episode noise and delay walk --------------------------------------------------
+
+
+def run_commands(cfg, cmds, strength, seed=0):
+    """Reset D drones, play commands (K, D, 4) physical [T, ω] in one scan; return the applied
+    [T·s, ω] per sub-step (K, n, D, 4), the delays in effect (K, 2, D), the params."""
+    d = cmds.shape[1]
+    s = sim.reset(
+        jax.random.PRNGKey(seed), cfg, jnp.zeros((d, 3)), Q.identity((d,)), strength=strength
+    )
+
+    def body(s, c):
+        s, u = sim.applied_response(s, c[:, 0], c[:, 1:], cfg)
+        return s, (u, jnp.stack(actuator.delays(s.actuator.walk, s.params, cfg)))
+
+    _, (applied, delays) = jax.lax.scan(body, s, cmds)
+    return applied, delays, s.params
+
+
+_run = jax.jit(run_commands, static_argnums=0)
+
+
+@pytest.mark.parametrize("strength", [1.0, 0.5])
+def test_per_step_gain_noise_has_the_configured_range(strength):
+    """Zero delays and no smoothing: applied = command × bias × (1 + noise) × scale, so the
+    per-step factor is read exactly; it is uniform on [1 − s·e, 1 + s·e], fresh every step."""
+    cfg = SimConfig(actuator=ActuatorConfig(thrust_delay=0.0, rate_delay=0.0, smoothing=0.0))
+    r = cfg.randomization
+    k, d = 200, 512
+    cmds = jnp.broadcast_to(jnp.array([10.0, 1.0, -1.0, 1.0]), (k, d, 4))
+    applied, _, p = _run(cfg, cmds, strength)
+    applied = np.asarray(applied)
+    # Held over each control step, like the command.
+    assert np.all(applied == applied[:, :1])
+    bias = np.concatenate(
+        [np.asarray(p.thrust_gain * p.thrust_scale)[:, None], np.asarray(p.rate_gain)], -1
+    )
+    factor = applied[:, 0] / (np.asarray(cmds[0]) * bias)  # (K, D, 4)
+    for ch, e in ((0, r.thrust_gain_noise), (1, r.rate_gain_noise), (3, r.rate_gain_noise)):
+        x = factor[..., ch]
+        a = strength * e
+        assert x.min() >= 1 - a - 1e-5 and x.max() <= 1 + a + 1e-5, ch
+        assert x.min() < 1 - 0.99 * a and x.max() > 1 + 0.99 * a, ch
+        assert abs(x.mean() - 1.0) < 0.02 * a, ch
+        assert abs(x.std() / (a / math.sqrt(3.0)) - 1.0) < 0.02, ch
+        # Fresh every step: consecutive steps are uncorrelated.
+        lag = np.corrcoef(x[1:].ravel(), x[:-1].ravel())[0, 1]
+        assert abs(lag) < 0.03, (ch, lag)
+    # The axes are drawn independently.
+    assert abs(np.corrcoef(factor[..., 1].ravel(), factor[..., 2].ravel())[0, 1]) < 0.03
+
+
+def test_delay_walks_in_range_and_never_reorders_commands():
+    """Each command carries its own index, so the applied value says which command the
+    window read: the read index never goes back (no command applied twice or out of order),
+    and it is exactly the one the recorded delay implies."""
+    cfg = SimConfig(
+        actuator=ActuatorConfig(smoothing=0.0),
+        randomization=RandomizationConfig(
+            thrust_gain_error=0.0,
+            rate_gain_error=0.0,
+            thrust_gain_noise=0.0,
+            rate_gain_noise=0.0,
+            thrust_scale_error=0.0,
+        ),
+    )
+    r, n = cfg.randomization, cfg.substeps
+    k, d = 400, 256
+    idx = jnp.arange(k, dtype=jnp.float32)
+    cmds = jnp.broadcast_to((idx + 1.0)[:, None, None], (k, d, 4))
+    applied, delays, p = _run(cfg, cmds, 1.0)
+    applied, delays = np.asarray(applied), np.asarray(delays)
+    dmax = randomization.max_delay_substeps(cfg)
+    start = dmax // n + 2  # from here on every read is an issued command
+    for ch, (centre, bound) in enumerate(
+        ((p.thrust_delay, p.thrust_walk), (p.rate_delay, p.rate_walk))
+    ):
+        centre, bound = np.asarray(centre), np.asarray(bound)
+        assert np.all(bound == round(r.thrust_delay_fluctuation * 0.045 / cfg.sub_dt)) or ch
+        dl = delays[:, ch]  # (K, D)
+        assert np.all(dl >= np.maximum(centre - bound, 0)) and np.all(dl <= centre + bound)
+        assert np.all(np.abs(np.diff(dl, axis=0)) <= 1)  # at most one sub-step per step
+        assert np.mean(np.diff(dl, axis=0) != 0) > 0.5  # it does move
+        # Started from and kept at its stationary law: uniform over centre ± bound.
+        b = int(bound.max())
+        freq = np.bincount((dl - centre).ravel() + b, minlength=2 * b + 1) / dl.size
+        np.testing.assert_allclose(freq, 1.0 / (2 * b + 1), rtol=0.25)
+        assert abs(np.mean(dl - centre)) < 0.1 * b
+        # The command read at sub-step j of step t is floor((t·n + j − delay_t) / n).
+        read = applied[:, :, :, 0 if ch == 0 else 1] - 1.0  # (K, n, D)
+        t = np.arange(k)[:, None, None] * n + np.arange(n)[None, :, None]
+        expected = np.floor((t - dl[:, None, :]) / n)
+        np.testing.assert_array_equal(read[start:], expected[start:])
+        flat = read.reshape(k * n, d)[start * n :]
+        assert np.all(np.diff(flat, axis=0) >= 0)  # never back to an older command
+        assert np.all(flat == np.round(flat))  # always one issued command, never a blend
+
+
+def test_strength_zero_is_the_nominal_response_and_needs_no_recompile():
+    key = jax.random.PRNGKey(3)
+    k, d = 60, 16
+    cmds = jnp.concatenate(
+        [
+            9.81 + 3.0 * jax.random.uniform(key, (k, d, 1), minval=-1, maxval=1),
+            jax.random.uniform(jax.random.fold_in(key, 1), (k, d, 3), minval=-3, maxval=3),
+        ],
+        -1,
+    )
+    on = SimConfig()
+    off = SimConfig(randomization=RandomizationConfig(enabled=False))
+    run_on = jax.jit(lambda c, st: run_commands(on, c, st)[:2])
+    a0, d0 = run_on(cmds, jnp.float32(0.0))
+    a_off, d_off = jax.jit(lambda c: run_commands(off, c, 1.0)[:2])(cmds)
+    np.testing.assert_array_equal(np.asarray(a0), np.asarray(a_off))
+    np.testing.assert_array_equal(np.asarray(d0), np.asarray(d_off))
+    # Another strength changes the response but not the compiled program.
+    a1, _ = run_on(cmds, jnp.float32(1.0))
+    assert run_on._cache_size() == 1
+    assert np.max(np.abs(np.asarray(a1) - np.asarray(a0))) > 0.1

@@ -1,10 +1,32 @@
-"""Actuator response (the paper's ResponseTool): sliding-window delay, smoothing, gain errors.
+"""Actuator response (the paper's ResponseTool): sliding-window delay, smoothing, gain noise.
 
 A command issued at control step k is held for one control step. Each channel sees it after
 its delay d (whole RK4 sub-steps, per drone), then through a first-order filter with time
-constant λ, then times its gain. Because commands only change at control steps, the delayed
-command during step k is one of two history entries, switching at sub-step d mod n; so the
-window is a short history of control commands, not of sub-steps.
+constant λ, then times its gain. Commands and delays change only at control steps, so the
+delayed command during step k is one of two history entries, switching at sub-step d mod n;
+the window is a short history of control commands, not of sub-steps.
+
+Both the gain and the delay vary in time (with randomization on; amplitudes from
+:mod:`agilepe.sim.randomization`, scaled by the curriculum strength):
+
+- gain = per-episode bias × (1 + a·ξ), ξ uniform in [−1, 1] per channel and control step:
+  the paper's stochastic multiplicative noise, held for the step like the command itself.
+- each channel's delay is its per-episode centre plus a lazy random walk: every control
+  step −1, 0 or +1 sub-step, equally likely, held inside ± the fluctuation bound. Why a walk
+  of single sub-steps and not a redraw every k steps: the window reads the command issued d
+  sub-steps ago, and for those reads to stay in issue order (no command replayed after a
+  newer one) the read time t − d may never go back, i.e. the delay may grow by at most one
+  sub-step per control step. A walk keeps that by construction and symmetrically (a shrinking
+  delay skips at most one sub-step of a command, never a whole burst), where a redraw would
+  need its upward jumps cut into ramps anyway. Its stationary distribution is uniform over
+  the range and each episode starts from it, so the delay statistics do not depend on the
+  time in the episode; it crosses the range in the order of (2·bound + 1)² steps, about 5 s
+  for the thrust delay (bound 8 sub-steps) and 1.3 s for the rates (4): latency that drifts
+  within an episode, not white noise.
+
+The noise is a counter-based hash of (the drone's per-episode seed, the step count, the
+channel): pure, no PRNG key through `sim.step`, elementwise so it fuses with the rest, and
+a resumed run replays it exactly.
 """
 
 from __future__ import annotations
@@ -28,6 +50,10 @@ class ActuatorState:
     """Past commands (…, H, 4) as [T, ωx, ωy, ωz], most recent first."""
     output: Array
     """Smoothed, pre-gain response (…, 4) at the end of the last sub-step."""
+    walk: Array
+    """Delay walk positions (…, 2) [thrust, rates] in sub-steps around the centres, int32."""
+    step: Array
+    """Control steps taken this episode (…,), uint32: the counter of the noise stream."""
 
 
 def history_length(cfg: SimConfig) -> int:
@@ -41,12 +67,52 @@ def smoothing_alpha(cfg: SimConfig) -> float:
     return 1.0 if lam <= 0.0 else 1.0 - math.exp(-cfg.sub_dt / lam)
 
 
-def init(command: Array, cfg: SimConfig) -> ActuatorState:
-    """Actuator at rest on `command` (…, 4) physical [T, ω], e.g. hover."""
+def init(command: Array, cfg: SimConfig, params: DroneParams | None = None) -> ActuatorState:
+    """Actuator at rest on `command` (…, 4) physical [T, ω], e.g. hover; the delay walks start
+    from their stationary (uniform) distribution, drawn from `params.seed`."""
     command = jnp.asarray(command, jnp.float32)
+    shape = command.shape[:-1]
     h = history_length(cfg)
-    hist = jnp.broadcast_to(command[..., None, :], (*command.shape[:-1], h, 4))
-    return ActuatorState(history=hist, output=command)
+    hist = jnp.broadcast_to(command[..., None, :], (*shape, h, 4))
+    walk = jnp.zeros((*shape, 2), jnp.int32)
+    if params is not None and cfg.randomization.enabled:
+        bound = jnp.stack([params.thrust_walk, params.rate_walk], -1)
+        u = uniforms(params.seed, jnp.zeros(shape, jnp.uint32), _START_STREAMS)
+        walk = jnp.minimum(jnp.floor(u * (2 * bound + 1)).astype(jnp.int32), 2 * bound) - bound
+    return ActuatorState(history=hist, output=command, walk=walk, step=jnp.zeros(shape, jnp.uint32))
+
+
+_STEP_STREAMS = (0, 1, 2, 3, 4, 5)
+"""Noise streams drawn every control step: gains [T, ωx, ωy, ωz], walk steps [T, ω]."""
+_START_STREAMS = (6, 7)
+"""Noise streams of the walks' starting points."""
+_NUM_STREAMS = 8
+
+
+def _mix(x: Array) -> Array:
+    """A 32-bit integer hash with full avalanche (Wellons' "lowbias32")."""
+    x = x ^ (x >> 16)
+    x = x * jnp.uint32(0x7FEB352D)
+    x = x ^ (x >> 15)
+    x = x * jnp.uint32(0x846CA68B)
+    return x ^ (x >> 16)
+
+
+def uniforms(seed: Array, counter: Array, streams: tuple[int, ...]) -> Array:
+    """Uniform numbers (…, len(streams)) in [0, 1) for a drone's seed (…,) at step `counter`."""
+    c = jnp.asarray(streams, jnp.uint32)
+    x = _mix(counter.astype(jnp.uint32)[..., None] * jnp.uint32(_NUM_STREAMS) + c)
+    h = _mix(x ^ seed.astype(jnp.uint32)[..., None])
+    return (h >> 8).astype(jnp.float32) * jnp.float32(2.0**-24)
+
+
+def delays(walk: Array, params: DroneParams, cfg: SimConfig) -> tuple[Array, Array]:
+    """Delays in effect (thrust, rates), sub-steps (…,) int32: centre + walk, inside the window."""
+    hi = max_delay_substeps(cfg)
+    return (
+        jnp.clip(params.thrust_delay + walk[..., 0], 0, hi),
+        jnp.clip(params.rate_delay + walk[..., 1], 0, hi),
+    )
 
 
 def _select(history: Array, index: Array) -> Array:
@@ -77,21 +143,33 @@ class Window:
 
 def begin_step(
     state: ActuatorState, command: Array, params: DroneParams, cfg: SimConfig
-) -> tuple[Array, Window]:
-    """Push one control command (…, 4) [T, ω] into the window; return the new history and window."""
+) -> tuple[ActuatorState, Window]:
+    """Push one control command (…, 4) [T, ω] into the window, advance the noise and the delay
+    walks; return the new state (output not yet advanced) and this step's window."""
     n = cfg.substeps
     command = jnp.asarray(command, jnp.float32)
     hist = jnp.concatenate([command[..., None, :], state.history[..., :-1, :]], axis=-2)
-    gain = (params.thrust_gain, *split3(params.rate_gain))
+    gain_t, gain_w, walk = params.thrust_gain, params.rate_gain, state.walk
+    if cfg.randomization.enabled:
+        u = uniforms(params.seed, state.step, _STEP_STREAMS)
+        xi = 2.0 * u - 1.0
+        gain_t = gain_t * (1.0 + params.thrust_noise * xi[..., 0])
+        gain_w = gain_w * (1.0 + params.rate_noise[..., None] * xi[..., 1:4])
+        step = jnp.minimum(jnp.floor(3.0 * u[..., 4:6]).astype(jnp.int32), 2) - 1
+        bound = jnp.stack([params.thrust_walk, params.rate_walk], -1)
+        walk = jnp.clip(walk + step, -bound, bound)
+    new = state.replace(history=hist, walk=walk, step=state.step + jnp.uint32(1))
+    gain = (gain_t, *split3(gain_w))
     if not cfg.actuator.enabled:
         now = split4(command)
         zero = tuple(jnp.zeros(command.shape[:-1], jnp.int32) for _ in range(4))
-        return hist, Window(before=now, after=now, switch=zero, gain=gain)
-    q_t, r_t = params.thrust_delay // n, params.thrust_delay % n
-    q_w, r_w = params.rate_delay // n, params.rate_delay % n
+        return new, Window(before=now, after=now, switch=zero, gain=gain)
+    d_t, d_w = delays(walk, params, cfg)
+    q_t, r_t = d_t // n, d_t % n
+    q_w, r_w = d_w // n, d_w % n
     before_t, after_t = _select(hist[..., :1], q_t + 1), _select(hist[..., :1], q_t)
     before_w, after_w = _select(hist[..., 1:], q_w + 1), _select(hist[..., 1:], q_w)
-    return hist, Window(
+    return new, Window(
         before=(before_t[..., 0], *split3(before_w)),
         after=(after_t[..., 0], *split3(after_w)),
         switch=(r_t, r_w, r_w, r_w),

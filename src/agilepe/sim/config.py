@@ -26,18 +26,35 @@ class ActuatorConfig(Validated):
 
 @dataclass(frozen=True)
 class RandomizationConfig(Validated):
-    """Per-episode domain randomization ranges (uniform, symmetric around nominal)."""
+    """Domain randomization ranges (uniform, symmetric around nominal), on two time scales.
+
+    Per episode: a gain bias and a delay centre per channel (and mass, drag). Per control
+    step: multiplicative gain noise, and a delay that walks around its centre. The paper gives
+    one figure per channel ("±10 % thrust, ±30 % rates", delay jitter "±30 % / ±20 %"); it
+    sets the in-episode parts, and the per-episode parts keep the same figures (ours), so
+    the widest applied gain is (1 ± e_bias)(1 ± e_noise)."""
 
     enabled: bool = True
     """Sample per-episode parameters; when false every drone runs the nominal model."""
     thrust_gain_error: float = bounded(0.10, 0.0, 0.9)
-    """Multiplicative thrust gain error: gain ∈ [1 − e, 1 + e]."""
+    """Per-episode thrust gain bias: gain ∈ [1 − e, 1 + e], held for the episode."""
     rate_gain_error: float = bounded(0.30, 0.0, 0.9)
-    """Multiplicative body-rate gain error, sampled per axis: gain ∈ [1 − e, 1 + e]."""
+    """Per-episode body-rate gain bias, sampled per axis: gain ∈ [1 − e, 1 + e]."""
+    thrust_gain_noise: float = bounded(0.10, 0.0, 0.9)
+    """Per-step thrust noise (the paper's ±10 %): each control step's applied thrust is
+    × (1 + n), n uniform in [−e, e], drawn afresh every step, on top of the bias."""
+    rate_gain_noise: float = bounded(0.30, 0.0, 0.9)
+    """Per-step body-rate noise (the paper's ±30 %), drawn per axis and per control step."""
     thrust_delay_jitter: float = bounded(0.30, 0.0, 0.9)
-    """Relative jitter of the thrust delay: τ_T ∈ [τ(1 − j), τ(1 + j)]."""
+    """Relative per-episode jitter of the thrust delay's centre: c ∈ [τ(1 − j), τ(1 + j)]."""
     rate_delay_jitter: float = bounded(0.20, 0.0, 0.9)
-    """Relative jitter of the body-rate delay."""
+    """Relative per-episode jitter of the body-rate delay's centre."""
+    thrust_delay_fluctuation: float = bounded(0.30, 0.0, 0.9)
+    """Relative range of the thrust delay's variation within an episode (the paper's "temporal
+    latency fluctuation" ±30 %): a bounded random walk of ±1 sub-step per control step inside
+    c ± f·τ."""
+    rate_delay_fluctuation: float = bounded(0.20, 0.0, 0.9)
+    """Relative range of the body-rate delay's variation within an episode (the paper's ±20 %)."""
     thrust_scale_error: float = bounded(0.10, 0.0, 0.5)
     """Thrust-to-weight (inverse mass) scale error: applied thrust × s, s ∈ [1 − e, 1 + e]."""
     drag_range: tuple[float, float] = bounded((0.0, 0.3), 0.0, 10.0)

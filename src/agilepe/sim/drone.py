@@ -53,14 +53,14 @@ def reset(
         pos=pos,
         quat=jnp.asarray(quat, jnp.float32),
         vel=jnp.zeros_like(pos) if vel is None else jnp.asarray(vel, jnp.float32),
-        actuator=actuator.init(cmd, cfg),
+        actuator=actuator.init(cmd, cfg, params),
         params=params,
     )
 
 
 def _advance(state: DroneState, thrust: Array, rates: Array, cfg: SimConfig, record: bool):
     command = jnp.concatenate([thrust[..., None], rates], axis=-1)
-    hist, window = actuator.begin_step(state.actuator, command, state.params, cfg)
+    act, window = actuator.begin_step(state.actuator, command, state.params, cfg)
     scale = state.params.thrust_scale
     drag = split(state.params.drag) if cfg.randomization.enabled else None
 
@@ -78,7 +78,7 @@ def _advance(state: DroneState, thrust: Array, rates: Array, cfg: SimConfig, rec
         pos=join(p),
         quat=join(q),
         vel=join(v),
-        actuator=actuator.ActuatorState(history=hist, output=join(out)),
+        actuator=act.replace(output=join(out)),
     )
     return new, applied
 

@@ -1,4 +1,12 @@
-"""Per-episode domain randomization: the physical parameters each simulated drone flies with."""
+"""Domain randomization: the physical parameters each simulated drone flies with.
+
+Two time scales. Per episode (drawn at reset): thrust-to-weight scale, drag, a gain bias per
+channel and a delay centre per channel. During the episode (advanced by the actuator every
+control step): multiplicative gain noise, drawn afresh each step, and a delay that wanders
+around its centre as a bounded random walk (:mod:`agilepe.sim.actuator` says why a walk).
+The per-episode draw holds the amplitudes of the in-episode parts, already scaled by the
+runtime `strength`, and a per-drone noise seed; the actuator state holds the walk's position.
+"""
 
 from __future__ import annotations
 
@@ -21,13 +29,23 @@ class DroneParams:
     drag: Array
     """Linear drag coefficients D (…, 3), 1/s, per world axis (0 = nominal)."""
     thrust_gain: Array
-    """Actuator thrust gain (…,) (1 = nominal)."""
+    """Actuator thrust gain bias (…,) for the episode (1 = nominal)."""
     rate_gain: Array
-    """Actuator body-rate gains (…, 3) (1 = nominal)."""
+    """Actuator body-rate gain biases (…, 3) for the episode (1 = nominal)."""
     thrust_delay: Array
-    """Thrust delay (…,) in RK4 sub-steps, int32."""
+    """Centre of the thrust delay (…,) in RK4 sub-steps, int32."""
     rate_delay: Array
-    """Body-rate delay (…,) in RK4 sub-steps, int32."""
+    """Centre of the body-rate delay (…,) in RK4 sub-steps, int32."""
+    thrust_noise: Array
+    """Per-step thrust gain noise amplitude a (…,): each step's gain × (1 + a·ξ), ξ ∈ [−1, 1]."""
+    rate_noise: Array
+    """Per-step body-rate gain noise amplitude (…,), each axis drawn on its own."""
+    thrust_walk: Array
+    """Bound of the thrust delay's walk (…,) in sub-steps, int32: delay ∈ centre ± bound."""
+    rate_walk: Array
+    """Bound of the body-rate delay's walk (…,) in sub-steps, int32."""
+    seed: Array
+    """Seed (…,) of the drone's in-episode noise stream, uint32."""
 
 
 def delay_substeps(delay_s: float, cfg: SimConfig) -> int:
@@ -36,12 +54,13 @@ def delay_substeps(delay_s: float, cfg: SimConfig) -> int:
 
 
 def max_delay_substeps(cfg: SimConfig) -> int:
-    """Largest delay (sub-steps) any sampled drone can have; sizes the actuator's window."""
+    """Largest delay (sub-steps) any drone can reach; sizes the actuator's window."""
     if not cfg.actuator.enabled:
         return 0
     r = cfg.randomization
-    jt = r.thrust_delay_jitter if r.enabled else 0.0
-    jw = r.rate_delay_jitter if r.enabled else 0.0
+    on = r.enabled
+    jt = r.thrust_delay_jitter + r.thrust_delay_fluctuation if on else 0.0
+    jw = r.rate_delay_jitter + r.rate_delay_fluctuation if on else 0.0
     return max(
         math.ceil(cfg.actuator.thrust_delay * (1 + jt) / cfg.sub_dt),
         math.ceil(cfg.actuator.rate_delay * (1 + jw) / cfg.sub_dt),
@@ -49,8 +68,9 @@ def max_delay_substeps(cfg: SimConfig) -> int:
 
 
 def nominal(cfg: SimConfig, shape: tuple[int, ...] = ()) -> DroneParams:
-    """Nominal parameters: unit scales and gains, zero drag, nominal delays."""
+    """Nominal parameters: unit scales and gains, zero drag and noise, fixed nominal delays."""
     ones = jnp.ones(shape, jnp.float32)
+    zero_i = jnp.zeros(shape, jnp.int32)
     return DroneParams(
         thrust_scale=ones,
         drag=jnp.zeros((*shape, 3), jnp.float32),
@@ -58,10 +78,15 @@ def nominal(cfg: SimConfig, shape: tuple[int, ...] = ()) -> DroneParams:
         rate_gain=jnp.ones((*shape, 3), jnp.float32),
         thrust_delay=jnp.full(shape, delay_substeps(cfg.actuator.thrust_delay, cfg), jnp.int32),
         rate_delay=jnp.full(shape, delay_substeps(cfg.actuator.rate_delay, cfg), jnp.int32),
+        thrust_noise=jnp.zeros(shape, jnp.float32),
+        rate_noise=jnp.zeros(shape, jnp.float32),
+        thrust_walk=zero_i,
+        rate_walk=zero_i,
+        seed=jnp.zeros(shape, jnp.uint32),
     )
 
 
-UNIFORMS_PER_DRONE = 10
+UNIFORMS_PER_DRONE = 12
 """Uniform numbers one drone's parameters are made from (see :func:`sample_from_uniform`)."""
 
 
@@ -70,7 +95,8 @@ def sample(
 ) -> DroneParams:
     """Sample per-episode parameters; `strength` ∈ [0, 1] scales every range (0 = nominal).
 
-    `strength` is a runtime value, so a curriculum can ramp it without recompiling.
+    `strength` is a runtime value, so a curriculum can ramp it without recompiling. It scales
+    the in-episode noise and delay walk as well, through the amplitudes drawn here.
     """
     if not cfg.randomization.enabled:
         return nominal(cfg, shape)
@@ -80,8 +106,8 @@ def sample(
 
 
 def sample_from_uniform(u: Array, cfg: SimConfig, strength: Array | float = 1.0) -> DroneParams:
-    """Parameters from uniform numbers u (…, 10) in [0, 1): a deterministic map, for callers
-    that draw their randomness in one go."""
+    """Parameters from uniform numbers u (…, 12) in [0, 1): a deterministic map, for callers
+    that draw their randomness in one go (16-bit resolution is enough for every entry)."""
     r = cfg.randomization
     shape = u.shape[:-1]
     if not r.enabled:
@@ -93,6 +119,12 @@ def sample_from_uniform(u: Array, cfg: SimConfig, strength: Array | float = 1.0)
         d = tau * sym(x, jitter) / cfg.sub_dt
         return jnp.clip(jnp.round(d), 0, max_delay_substeps(cfg)).astype(jnp.int32)
 
+    def walk(tau, fluctuation):
+        bound = jnp.round(s * fluctuation * tau / cfg.sub_dt).astype(jnp.int32)
+        return jnp.broadcast_to(bound, shape)
+
+    # Two 16-bit halves make the 32-bit noise seed (uniform16 gives 16 bits per number).
+    half = lambda x: jnp.floor(x * 65536.0).astype(jnp.uint32)
     lo, hi = r.drag_range
     return DroneParams(
         thrust_scale=sym(u[..., 0], r.thrust_scale_error),
@@ -101,6 +133,11 @@ def sample_from_uniform(u: Array, cfg: SimConfig, strength: Array | float = 1.0)
         rate_gain=sym(u[..., 5:8], r.rate_gain_error),
         thrust_delay=delay(u[..., 8], cfg.actuator.thrust_delay, r.thrust_delay_jitter),
         rate_delay=delay(u[..., 9], cfg.actuator.rate_delay, r.rate_delay_jitter),
+        thrust_noise=jnp.broadcast_to(s * r.thrust_gain_noise, shape).astype(jnp.float32),
+        rate_noise=jnp.broadcast_to(s * r.rate_gain_noise, shape).astype(jnp.float32),
+        thrust_walk=walk(cfg.actuator.thrust_delay, r.thrust_delay_fluctuation),
+        rate_walk=walk(cfg.actuator.rate_delay, r.rate_delay_fluctuation),
+        seed=(half(u[..., 10]) << 16) | half(u[..., 11]),
     )
 
 
@@ -113,4 +150,8 @@ def describe(params: DroneParams, cfg: SimConfig) -> dict[str, Array]:
         "rate_gain": params.rate_gain,
         "thrust_delay_s": params.thrust_delay * cfg.sub_dt,
         "rate_delay_s": params.rate_delay * cfg.sub_dt,
+        "thrust_noise": params.thrust_noise,
+        "rate_noise": params.rate_noise,
+        "thrust_delay_walk_s": params.thrust_walk * cfg.sub_dt,
+        "rate_delay_walk_s": params.rate_walk * cfg.sub_dt,
     }
