@@ -39,7 +39,7 @@ from jax import Array
 
 from agilepe.sim.config import SimConfig
 from agilepe.sim.kinematics import Comps
-from agilepe.sim.randomization import DroneParams, max_delay_substeps
+from agilepe.sim.randomization import DroneParams, max_delay_substeps, mix32
 
 
 @struct.dataclass
@@ -89,20 +89,11 @@ _START_STREAMS = (6, 7)
 _NUM_STREAMS = 8
 
 
-def _mix(x: Array) -> Array:
-    """A 32-bit integer hash with full avalanche (Wellons' "lowbias32")."""
-    x = x ^ (x >> 16)
-    x = x * jnp.uint32(0x7FEB352D)
-    x = x ^ (x >> 15)
-    x = x * jnp.uint32(0x846CA68B)
-    return x ^ (x >> 16)
-
-
 def uniforms(seed: Array, counter: Array, streams: tuple[int, ...]) -> Array:
     """Uniform numbers (…, len(streams)) in [0, 1) for a drone's seed (…,) at step `counter`."""
     c = jnp.asarray(streams, jnp.uint32)
-    x = _mix(counter.astype(jnp.uint32)[..., None] * jnp.uint32(_NUM_STREAMS) + c)
-    h = _mix(x ^ seed.astype(jnp.uint32)[..., None])
+    x = mix32(counter.astype(jnp.uint32)[..., None] * jnp.uint32(_NUM_STREAMS) + c)
+    h = mix32(x ^ seed.astype(jnp.uint32)[..., None])
     return (h >> 8).astype(jnp.float32) * jnp.float32(2.0**-24)
 
 

@@ -86,8 +86,29 @@ def nominal(cfg: SimConfig, shape: tuple[int, ...] = ()) -> DroneParams:
     )
 
 
-UNIFORMS_PER_DRONE = 12
+UNIFORMS_PER_DRONE = 10
 """Uniform numbers one drone's parameters are made from (see :func:`sample_from_uniform`)."""
+
+
+def mix32(x: Array) -> Array:
+    """A 32-bit integer hash with full avalanche (Wellons' "lowbias32"), uint32 → uint32."""
+    x = x ^ (x >> 16)
+    x = x * jnp.uint32(0x7FEB352D)
+    x = x ^ (x >> 15)
+    x = x * jnp.uint32(0x846CA68B)
+    return x ^ (x >> 16)
+
+
+def _seed_from(u: Array) -> Array:
+    """A 32-bit seed (…,) hashed from a drone's uniforms (…, k) at 16-bit resolution.
+
+    Hashing the numbers the parameters are drawn from, instead of drawing more of them, keeps
+    every spawn and parameter draw of a given key what it was before the in-episode noise."""
+    q = jnp.floor(u * 65536.0).astype(jnp.uint32)
+    h = jnp.zeros(u.shape[:-1], jnp.uint32)
+    for i in range(u.shape[-1]):
+        h = mix32(h ^ (q[..., i] + jnp.uint32((0x9E3779B9 * (i + 1)) & 0xFFFFFFFF)))
+    return h
 
 
 def sample(
@@ -106,7 +127,7 @@ def sample(
 
 
 def sample_from_uniform(u: Array, cfg: SimConfig, strength: Array | float = 1.0) -> DroneParams:
-    """Parameters from uniform numbers u (…, 12) in [0, 1): a deterministic map, for callers
+    """Parameters from uniform numbers u (…, 10) in [0, 1): a deterministic map, for callers
     that draw their randomness in one go (16-bit resolution is enough for every entry)."""
     r = cfg.randomization
     shape = u.shape[:-1]
@@ -123,8 +144,6 @@ def sample_from_uniform(u: Array, cfg: SimConfig, strength: Array | float = 1.0)
         bound = jnp.round(s * fluctuation * tau / cfg.sub_dt).astype(jnp.int32)
         return jnp.broadcast_to(bound, shape)
 
-    # Two 16-bit halves make the 32-bit noise seed (uniform16 gives 16 bits per number).
-    half = lambda x: jnp.floor(x * 65536.0).astype(jnp.uint32)
     lo, hi = r.drag_range
     return DroneParams(
         thrust_scale=sym(u[..., 0], r.thrust_scale_error),
@@ -137,7 +156,7 @@ def sample_from_uniform(u: Array, cfg: SimConfig, strength: Array | float = 1.0)
         rate_noise=jnp.broadcast_to(s * r.rate_gain_noise, shape).astype(jnp.float32),
         thrust_walk=walk(cfg.actuator.thrust_delay, r.thrust_delay_fluctuation),
         rate_walk=walk(cfg.actuator.rate_delay, r.rate_delay_fluctuation),
-        seed=(half(u[..., 10]) << 16) | half(u[..., 11]),
+        seed=_seed_from(u),
     )
 
 
