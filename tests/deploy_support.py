@@ -11,6 +11,7 @@ import numpy as np
 from agilepe.env import PursuitEvasion
 from agilepe.rl import normalize as N
 from agilepe.rl.networks import init_actor
+from agilepe.sim.commands import hover_action
 
 
 _init_actor = jax.jit(init_actor, static_argnums=(1, 2, 3))
@@ -46,7 +47,8 @@ def _rollout(env: PursuitEvasion, key, steps: int, action_scale):
         state, obs, prev = carry
         k1, k2 = jax.random.split(k)
         a = jnp.clip(prev + 0.3 * jax.random.normal(k1, prev.shape), -1, 1) * action_scale
-        a = a + jnp.array([0.1, 0.0, 0.0, 0.0])
+        # A steady yaw sweeps the FOV cone, so opponents come into view and leave it.
+        a = a + hover_action(env.cfg.sim) + jnp.array([0.0, 0.0, 0.0, 0.6])
         nobs, nstate, _, done, _ = env.step(k2, state, a)
         d = state.drones
         rec = {"obs": obs, "pos": d.pos, "quat": d.quat, "vel": d.vel, "action": a, "done": done}

@@ -197,48 +197,76 @@ class PursuitEvasion:
     def _opponent_geometry(self, state: EnvState):
         """Opponent positions (A, O, 3), observation visibility (A, O), nominal visibility (A, O)."""
         d = state.drones
-        tgt = take(d.pos, self._tables["opp"])
-        pos = jnp.broadcast_to(d.pos[:, None, :], tgt.shape)
-        quat = jnp.broadcast_to(d.quat[:, None, :], (*tgt.shape[:-1], 4))
-        free = ~segment_blocked(pos, tgt, state.obstacles) & self._tables["opp_ok"]
+        return self.sight(d.pos, d.quat, state.obstacles, state.params.obs_half_angle)
+
+    def sight(self, pos: Array, quat: Array, obstacles: Array, obs_half_angle: Array | float):
+        """Who sees whom from poses alone: opponent positions (A, O, 3), visibility through the
+        observation cone (A, O) and through the nominal cone (A, O).
+
+        Pure in its arguments, so a deployment runtime calls it on estimated poses."""
+        tgt = take(pos, self._tables["opp"])
+        pos = jnp.broadcast_to(pos[:, None, :], tgt.shape)
+        quat = jnp.broadcast_to(quat[:, None, :], (*tgt.shape[:-1], 4))
+        free = ~segment_blocked(pos, tgt, obstacles) & self._tables["opp_ok"]
         rng = self.cfg.detection_range
         cos_angle, dist = cone_cosine(pos, quat, tgt)
-        vis_obs = within(cos_angle, dist, state.params.obs_half_angle, rng) & free
+        vis_obs = within(cos_angle, dist, obs_half_angle, rng) & free
         vis_nom = within(cos_angle, dist, self.nominal_half_angle, rng) & free
         return tgt, vis_obs, vis_nom
 
     def _perceive(self, state: EnvState, vis_obs: Array) -> EnvState:
         """Push this step's (masked) opponent entries into the history window."""
         d = state.drones
+        history, since = self.perceive(d.pos, d.vel, vis_obs, state.history, state.since_seen)
+        return state.replace(history=history, since_seen=since)
+
+    def perceive(
+        self, pos: Array, vel: Array, vis_obs: Array, history: Array, since_seen: Array
+    ) -> tuple[Array, Array]:
+        """(history, since_seen) with this step's masked opponent entries pushed in (pure)."""
         opp = self._tables["opp"]
-        rel = jnp.concatenate(
-            [take(d.pos, opp) - d.pos[:, None], take(d.vel, opp) - d.vel[:, None]], axis=-1
-        )
+        rel = jnp.concatenate([take(pos, opp) - pos[:, None], take(vel, opp) - vel[:, None]], axis=-1)
         rel = jnp.where(vis_obs[..., None], rel, self.cfg.mask_value)
         entry = jnp.concatenate([rel, vis_obs[..., None].astype(rel.dtype)], axis=-1)
-        history = jnp.concatenate([entry, state.history[..., : -observation.ENTRY]], axis=-1)
+        history = jnp.concatenate([entry, history[..., : -observation.ENTRY]], axis=-1)
         since = jnp.where(
             vis_obs,
             0.0,
-            jnp.minimum(state.since_seen + self.cfg.sim.control_dt, observation.SINCE_SEEN_CAP),
+            jnp.minimum(since_seen + self.cfg.sim.control_dt, observation.SINCE_SEEN_CAP),
         )
-        return state.replace(history=history, since_seen=since)
+        return history, since
 
     # ----- observation ------------------------------------------------------------------
 
     def observe(self, state: EnvState) -> Array:
         """Every agent's observation (A, obs_dim), laid out as `self.obs_layout` names."""
-        cfg, t = self.cfg, self._tables
         d = state.drones
+        return self.assemble(
+            d.pos, d.quat, d.vel, state.commands, state.history, state.since_seen, state.obstacles
+        )
+
+    def assemble(
+        self,
+        pos: Array,
+        quat: Array,
+        vel: Array,
+        commands: Array,
+        history: Array,
+        since_seen: Array,
+        obstacles: Array,
+    ) -> Array:
+        """The observation (A, obs_dim) from its parts (pure): what :meth:`observe` reads out of a
+        state, and what a deployment runtime passes in from its estimates."""
+        cfg, t = self.cfg, self._tables
         a = self.num_agents
-        parts = [d.pos, d.quat, d.vel, state.commands.reshape(a, -1)]
+        parts = [pos, quat, vel, commands.reshape(a, -1)]
         present = t["opp_ok"].astype(jnp.float32)
         for o in range(cfg.max_opponents):
-            parts += [state.history[:, o], state.since_seen[:, o : o + 1], present[:, o : o + 1]]
+            parts += [history[:, o], since_seen[:, o : o + 1], present[:, o : o + 1]]
         if cfg.max_opponents > 1:
             mate = t["mate"]
             rel = jnp.concatenate(
-                [take(d.pos, mate) - d.pos[:, None], take(d.vel, mate) - d.vel[:, None]], -1
+                [take(pos, mate) - pos[:, None], take(vel, mate) - vel[:, None]], -1
             )
             ok = t["mate_ok"][..., None]
             parts.append(
@@ -247,17 +275,15 @@ class PursuitEvasion:
                 )
             )
         if cfg.observed_obstacles > 0:
-            parts.append(self._nearest_obstacles(state).reshape(a, -1))
+            parts.append(self._nearest_obstacles(pos, obstacles).reshape(a, -1))
         return jnp.concatenate(parts, axis=-1)
 
-    def _nearest_obstacles(self, state: EnvState) -> Array:
+    def _nearest_obstacles(self, pos: Array, cyl: Array) -> Array:
         """(A, K_obs, 5) nearest cylinders as [rel x, rel y, radius, height, present]."""
         k_obs = self.cfg.observed_obstacles
-        cyl = state.obstacles
         a = self.num_agents
         if cyl.shape[0] == 0:
             return jnp.zeros((a, k_obs, 5))
-        pos = state.drones.pos
         gap = jnp.linalg.norm(pos[:, None, :2] - cyl[None, :, :2], axis=-1) - cyl[None, :, 2]
         k = min(k_obs, cyl.shape[0])
         # k rounds of "take the nearest, then rule it out", as elementwise selects: under
