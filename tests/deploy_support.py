@@ -8,11 +8,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from agilepe.deploy.mocap import pack
 from agilepe.env import PursuitEvasion
 from agilepe.rl import normalize as N
 from agilepe.rl.networks import init_actor
 from agilepe.sim.commands import hover_action
-
 
 _init_actor = jax.jit(init_actor, static_argnums=(1, 2, 3))
 
@@ -67,3 +67,49 @@ def record_episode(env: PursuitEvasion, seed: int = 0, steps: int = 200, action_
     done = np.flatnonzero(rec["done"])
     end = int(done[0]) + 1 if done.size else steps
     return {k: v[:end] for k, v in rec.items()}, np.asarray(obstacles)
+
+
+class FakeClock:
+    """A clock the test advances: lockstep flights do not depend on the machine's load."""
+
+    def __init__(self, t: float = 1000.0):
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
+class FaultyMocap:
+    """Wraps a mocap sender: drops, duplicates, reorders or corrupts poses on request."""
+
+    def __init__(self, sender, seed: int = 0):
+        self.sender = sender
+        self.rng = np.random.default_rng(seed)
+        self.drop = 0.0
+        self.duplicate = False
+        self.late = 0.0
+        self.nan = False
+        self._held = None
+
+    def send(self, body, t, pos, quat, tracked=True):
+        if self.nan:
+            pos = np.full(3, np.nan)
+        if self.rng.random() < self.drop:
+            self.sender._seq[body] = self.sender._seq.get(body, 0) + 1  # a lost packet
+            return
+        if self.late and self.rng.random() < self.late:
+            # Hold this pose back and deliver it after the next one (out of order).
+            self.sender._seq[body] = self.sender._seq.get(body, 0) + 1
+            self._held = (body, self.sender._seq[body], t, pos, quat)
+            return
+        self.sender.send(body, t, pos, quat, tracked)
+        if self.duplicate:
+            seq = self.sender._seq[body]
+            self.sender.sock.sendto(pack(body, seq, t, pos, quat, tracked), self.sender.address)
+        if self._held is not None:
+            b, seq, t0, p0, q0 = self._held
+            self.sender.sock.sendto(pack(b, seq, t0, p0, q0), self.sender.address)
+            self._held = None
+
+    def close(self):
+        self.sender.close()

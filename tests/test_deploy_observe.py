@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
+from deploy_support import record_episode
 
 from agilepe.deploy.observe import ObservationBuilder
 from agilepe.env import EnvConfig, PursuitEvasion
 from agilepe.sim.commands import clip_action
-from deploy_support import record_episode
 
 CONFIGS = {
     "1v1": EnvConfig(),
