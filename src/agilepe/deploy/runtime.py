@@ -78,6 +78,9 @@ class FlightConfig(Validated):
     """Seconds within `settle_radius` of the start pose before the handover."""
     settle_radius: float = bounded(0.15, 0.01, 2.0)
     """Distance (m) to the start pose that counts as there."""
+    handover_at: float = bounded(0.0, 0.0, 1e12)
+    """Local monotonic time (s) before which the policy does not take over (0: at once). On one
+    machine every runtime shares the clock, so several vehicles can start a match together."""
     takeoff_timeout: float = bounded(30.0, 1.0, 600.0)
     """Seconds from arming to the handover before the flight is given up (land)."""
     preflight_stream: float = bounded(1.0, 0.1, 30.0)
@@ -175,8 +178,12 @@ class Runtime:
         self._events_logged = len(self.safety.events)
         rec["events"] = [f"{e.fault}: {e.detail}" for e in new]
         self.ticks += 1
+        rec["tick_s"] = self.clock() - now
         if self.log is not None:
-            self.log.write_tick(rec)
+            try:
+                self.log.write_tick(rec)
+            except Exception as e:  # a full disk must not take the vehicle down with it
+                rec["log_error"] = f"{type(e).__name__}: {e}"
         return rec
 
     def _tick(self, now: float, rec: dict) -> None:
@@ -251,11 +258,12 @@ class Runtime:
         rec["sent"] = "position"
         near = np.linalg.norm(own.pos - start) < self.cfg.settle_radius and s >= 1.0
         self.settled_since = (self.settled_since or now) if near else None
-        if self.settled_since is not None and now - self.settled_since >= self.cfg.settle:
+        ready = now >= self.cfg.handover_at
+        if ready and self.settled_since is not None and now - self.settled_since >= self.cfg.settle:
             self.builder.reset()  # the policy starts as an episode starts
             self._enter("policy", now)
             self._phase_policy(now, rec, est, own)
-        elif now - self.flight_start > self.cfg.takeoff_timeout:
+        elif now - self.flight_start > self.cfg.takeoff_timeout and ready:
             self.safety.fault(now, "operator_land", "take-off timed out")
             self._failsafe(now, rec, own)
 
