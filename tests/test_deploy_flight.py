@@ -62,6 +62,8 @@ class Flight:
         self.opponent = UdpMocapSender(self.mocap.address)
         self.opponent_pos = np.array([0.0, 1.0, 1.5])
         flight.setdefault("duration", 2.0)
+        flight.setdefault("takeoff_speed", 1.5)  # a quicker take-off keeps the tests short
+        flight.setdefault("settle", 0.5)
         flight.setdefault("hover_thrust", vcfg.hover_thrust)
         flight.setdefault("mocap", MocapConfig(bodies=(1, 2)))
         self.cfg = FlightConfig(**flight)
@@ -245,7 +247,7 @@ def test_heartbeat_loss_lands(hover_policy):
     # The vehicle's MAVLink goes silent (it keeps flying and its mocap keeps coming).
     send = f.vehicle.conn.mav.send
     f.vehicle.conn.mav.send = lambda *a, **k: None
-    f.run(2.0)
+    f.run(3.5)
     assert "heartbeat_lost" in f.events() and f.runtime.safety.response.name == "LAND"
     f.vehicle.conn.mav.send = send
     f.run(30.0)

@@ -118,6 +118,7 @@ def _flight_cfg(
     role: str, mav_port: int, mocap_port: int, duration: float, handover_at: float, log: str
 ):
     from agilepe.deploy.runtime import FlightConfig, MocapConfig
+    from agilepe.deploy.safety import SafetyConfig
 
     return FlightConfig(
         mavlink=f"udpin:127.0.0.1:{mav_port}",
@@ -129,6 +130,10 @@ def _flight_cfg(
         handover_at=handover_at,
         log=log,
         mocap=MocapConfig(port=mocap_port, bodies=(1, 2)),
+        # Four real-time processes share two loaded cores with other work here: a vehicle
+        # process is sometimes descheduled for 100-200 ms, which on a flight computer would be a
+        # fault. The demo allows 300 ms; the default (100 ms) is for real flights.
+        safety=SafetyConfig(stale_after=0.3),
     )
 
 
@@ -175,7 +180,7 @@ def run_match(
     duration: float,
     out_dir: str | Path,
     lockstep: bool = False,
-    settle_time: float = 12.0,
+    settle_time: float = 7.0,
 ) -> MatchResult:
     """Fly the match with two vehicles and two runtimes; logs go to `out_dir`."""
     out_dir = Path(out_dir)

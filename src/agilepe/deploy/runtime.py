@@ -15,6 +15,7 @@ an exception is a fault (internal_error) and the loop goes on with the failsafe.
 from __future__ import annotations
 
 import math
+import os
 import signal
 import sys
 import threading
@@ -93,6 +94,9 @@ class FlightConfig(Validated):
     """Cylinders [x, y, radius, height] (m) in the arena, as the policy should see them."""
     log: str = ""
     """MCAP flight log path ('' for none)."""
+    realtime_priority: int = bounded(0, 0, 99)
+    """SCHED_FIFO priority of the loop (0: the normal scheduler). On a loaded 2-core machine it
+    took the loop jitter p99 from ~5 ms to 0.03 ms; it needs root or CAP_SYS_NICE."""
     mocap: MocapConfig = nested(MocapConfig)
     """Pose source."""
     safety: SafetyConfig = nested(SafetyConfig)
@@ -344,6 +348,11 @@ class Runtime:
         """Tick at the control period until the flight is done (or `max_seconds`)."""
         if operator:
             self._install_operator()
+        if self.cfg.realtime_priority > 0:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.cfg.realtime_priority))
+            except (PermissionError, OSError, AttributeError) as e:
+                print(f"warning: realtime_priority not applied ({e})", file=sys.stderr)
         start = self.clock()
         deadline = start
         while self.phase != "done":

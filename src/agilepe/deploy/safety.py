@@ -71,8 +71,9 @@ class SafetyConfig(Validated):
     """Distance (m) inside the arena's walls, floor and ceiling where the fence lies."""
     stale_after: float = bounded(0.1, 0.005, 5.0)
     """Age (s) after which a mocap pose is stale (12 missed samples at 120 Hz)."""
-    heartbeat_timeout: float = bounded(1.0, 0.1, 30.0)
-    """Seconds without a vehicle heartbeat before the link counts as lost (PX4 sends 1 Hz)."""
+    heartbeat_timeout: float = bounded(2.0, 0.1, 30.0)
+    """Seconds without a vehicle heartbeat before the link counts as lost (PX4 sends 1 Hz, so
+    two periods: one late heartbeat is not a lost link)."""
     overrun_factor: float = bounded(1.5, 1.0, 100.0)
     """A tick that ends later than this many periods after its deadline is an overrun."""
     max_overruns: int = bounded(5, 1, 10_000)
