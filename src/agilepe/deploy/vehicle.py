@@ -2,7 +2,7 @@
 
 What it enforces, as PX4 does: heartbeats (1 Hz, PX4 custom mode, armed flag), a COMMAND_ACK
 for every COMMAND_LONG, arming checks (refused when configured to, or in flight), OFFBOARD only
-after setpoints have been streaming (≥ 2 in the last second), the offboard-loss failsafe (no
+while setpoints are arriving (one within COM_OF_LOSS_T, as PX4 checks), the offboard-loss failsafe (no
 setpoint for `offboard_loss_timeout` → AUTO.LAND, PX4's COM_OF_LOSS_T / COM_OBL_RC_ACT = land),
 landing with auto-disarm on touchdown, a forced disarm that drops the vehicle.
 
@@ -189,15 +189,20 @@ class SimVehicle:
         if c == mavlink.MAV_CMD_DO_SET_MODE:
             main = int(msg.param2)
             if main == PX4_MAIN_MODE["offboard"]:
-                recent = [t for t in self.setpoint_times if now - t < 1.0]
-                fresh = recent and now - recent[-1] < self.cfg.offboard_loss_timeout
-                if len(recent) < 2 or not fresh:
+                # PX4 engages OFFBOARD while its offboard signal is present: a setpoint within
+                # COM_OF_LOSS_T (the >2 Hz stream keeps it present afterwards).
+                last = self.setpoint_times[-1] if self.setpoint_times else -math.inf
+                if now - last >= self.cfg.offboard_loss_timeout:
                     self.log("offboard refused: no setpoint stream")
                     return self._ack(c, mavlink.MAV_RESULT_TEMPORARILY_REJECTED)
                 self._set_mode("offboard")
                 return self._ack(c, mavlink.MAV_RESULT_ACCEPTED)
             if main == PX4_MAIN_MODE["posctl"]:
                 self._set_mode("posctl")
+                return self._ack(c, mavlink.MAV_RESULT_ACCEPTED)
+            sub = int(msg.param3)
+            if main == PX4_MAIN_MODE["auto"] and sub in (3, 6):  # AUTO.LOITER (hold), AUTO.LAND
+                self._set_mode("auto.loiter" if sub == 3 else "auto.land")
                 return self._ack(c, mavlink.MAV_RESULT_ACCEPTED)
             return self._ack(c, mavlink.MAV_RESULT_UNSUPPORTED)
         if c == mavlink.MAV_CMD_NAV_LAND:
