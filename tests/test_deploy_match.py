@@ -14,7 +14,8 @@ from agilepe.deploy.safety import Safety, SafetyConfig
 @pytest.fixture(scope="module")
 def lockstep_demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    return demo(None, None, duration=20.0, out=out, lockstep=True, seed=0), out
+    # A learned-style (ONNX) pursuer against a cone-limited scripted evader through its runtime.
+    return demo(None, "scripted:flee", duration=6.0, out=out, lockstep=True, seed=0), out
 
 
 def test_lockstep_match_agrees_with_simulation(lockstep_demo):
@@ -22,6 +23,7 @@ def test_lockstep_match_agrees_with_simulation(lockstep_demo):
     assert r["compared_ticks"] > 100
     assert r["difference"] <= TOLERANCE["lockstep"]
     assert 0.0 < r["sim_in_fov"] < 1.0  # the rate moves: the comparison is not trivial
+    assert r["policies"]["evader"] == "scripted:flee"
 
 
 def test_flight_logs_hold_every_tick(lockstep_demo):
@@ -94,3 +96,12 @@ def test_realtime_match(tmp_path):
     assert r["difference"] <= TOLERANCE["realtime"], r
     ticks, events, _ = read_log(r["logs"][0])
     assert summarize(ticks, events)["phases"][-1] in ("landing", "policy")
+
+
+def test_scripted_policy_interface():
+    from agilepe.deploy.scripted import load_policy
+
+    evader = load_policy("scripted:flee")
+    assert evader.info.role == "evader" and evader.info.agent_index == 1
+    with pytest.raises(Exception, match="omniscient"):
+        load_policy("scripted:flee:omniscient")

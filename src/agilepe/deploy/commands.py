@@ -122,12 +122,14 @@ def cmd_deploy(args: argparse.Namespace) -> int:
     from agilepe.config import load_yaml, override
     from agilepe.deploy.flightlog import FlightLog, read_log, summarize
     from agilepe.deploy.mavlink import Px4Link
-    from agilepe.deploy.policy import OnnxPolicy
     from agilepe.deploy.runtime import FlightConfig, Runtime
+    from agilepe.deploy.scripted import load_policy
+    from agilepe.env import EnvConfig
 
     cfg = load_yaml(FlightConfig, args.config) if args.config else FlightConfig()
     cfg = override(cfg, args.set or [])
-    policy = OnnxPolicy(args.policy)
+    env_cfg = load_yaml(EnvConfig, args.env_config) if args.env_config else None
+    policy = load_policy(args.policy, env_cfg)
     mocap = _mocap_source(cfg)
     link = Px4Link(cfg.mavlink, target_system=cfg.target_system)
     info = policy.info
@@ -219,7 +221,10 @@ def add_commands(sub) -> None:
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("deploy", help="fly an exported policy on a PX4 vehicle (onboard runtime)")
-    p.add_argument("--policy", required=True, help="ONNX file from `agilepe export`")
+    p.add_argument(
+        "--policy", required=True, help="ONNX file from `agilepe export`, or scripted:<name>"
+    )
+    p.add_argument("--env-config", help="env YAML a scripted policy observes (default env)")
     p.add_argument("--config", help="flight YAML (FlightConfig; fields not given keep defaults)")
     p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a field")
     p.add_argument("--max-seconds", type=float, default=None, help="stop the loop after this")
@@ -242,7 +247,9 @@ def add_commands(sub) -> None:
 
     p = sub.add_parser("deploy-demo", help="two vehicles, two runtimes, a match; vs pure sim")
     p.add_argument("--pursuer", help="pursuer ONNX or run dir (default: a fresh random policy)")
-    p.add_argument("--evader", help="evader ONNX or run dir (default: a fresh random policy)")
+    p.add_argument(
+        "--evader", help="evader ONNX, run dir or scripted:<name> (default: a fresh random policy)"
+    )
     p.add_argument("--duration", type=float, default=20.0, help="seconds of policy flight")
     p.add_argument("--out", default="runs/deploy-demo", help="folder for policies and logs")
     p.add_argument("--lockstep", action="store_true", help="one process on a simulated clock")

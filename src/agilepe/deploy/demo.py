@@ -146,14 +146,14 @@ def _vehicle_cfg(role: str):
     )
 
 
-def _runtime(policy_path, cfg, clock=None):
+def _runtime(policy_path, cfg, clock=None, env_cfg=None):
     from agilepe.deploy.flightlog import FlightLog
     from agilepe.deploy.mavlink import Px4Link
     from agilepe.deploy.mocap import UdpMocap
-    from agilepe.deploy.policy import OnnxPolicy
     from agilepe.deploy.runtime import Runtime
+    from agilepe.deploy.scripted import load_policy
 
-    policy = OnnxPolicy(policy_path)
+    policy = load_policy(policy_path, env_cfg)
     mocap = UdpMocap(port=cfg.mocap.port, clock=clock)
     link = Px4Link(cfg.mavlink, target_system=cfg.target_system, clock=clock)
     info = policy.info
@@ -187,9 +187,9 @@ def run_match(
     out_dir.mkdir(parents=True, exist_ok=True)
     logs = [str(out_dir / "pursuer.mcap"), str(out_dir / "evader.mcap")]
     mav_p, mav_e, moc_p, moc_e = free_ports(4)
-    from agilepe.deploy.policy import OnnxPolicy
+    from agilepe.deploy.scripted import load_policy
 
-    env_cfg = OnnxPolicy(pursuer_path).info.env_config
+    env_cfg = load_policy(pursuer_path).info.env_config
     if lockstep:
         _lockstep(
             pursuer_path, evader_path, duration, logs, (mav_p, mav_e, moc_p, moc_e), settle_time
@@ -224,6 +224,12 @@ def _realtime(pursuer_path, evader_path, duration, logs, ports, out_dir: Path) -
         dump_yaml(_flight_cfg(role, mav, moc, duration, handover, log), yaml_path)
         out = open(out_dir / f"runtime-{role}.txt", "w")
         cmd = [*run, "deploy", "--policy", str(path), "--config", str(yaml_path)]
+        if str(path).startswith("scripted:"):
+            env_yaml = out_dir / "env.yaml"
+            from agilepe.deploy.scripted import load_policy
+
+            dump_yaml(load_policy(pursuer_path).info.env_config, env_yaml)
+            cmd += ["--env-config", str(env_yaml)]
         runtimes.append(subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT))
     time.sleep(1.0)  # the runtimes' sockets are bound before the vehicles send to them
     for role, mav in (("pursuer", mav_p), ("evader", mav_e)):
@@ -261,14 +267,11 @@ def _lockstep(pursuer_path, evader_path, duration, logs, ports, settle_time) -> 
     clock = Clock()
     mav_p, mav_e, moc_p, moc_e = ports
     handover = clock.t + settle_time
-    rts = [
-        _runtime(
-            pursuer_path, _flight_cfg("pursuer", mav_p, moc_p, duration, handover, logs[0]), clock
-        ),
-        _runtime(
-            evader_path, _flight_cfg("evader", mav_e, moc_e, duration, handover, logs[1]), clock
-        ),
-    ]
+    p_rt = _runtime(
+        pursuer_path, _flight_cfg("pursuer", mav_p, moc_p, duration, handover, logs[0]), clock
+    )
+    e_cfg = _flight_cfg("evader", mav_e, moc_e, duration, handover, logs[1])
+    rts = [p_rt, _runtime(evader_path, e_cfg, clock, env_cfg=p_rt.policy.info.env_config)]
     mocap = [("127.0.0.1", moc_p), ("127.0.0.1", moc_e)]
     vehicles = [
         SimVehicle(_vehicle_cfg("pursuer"), f"udpout:127.0.0.1:{mav_p}", mocap, clock),
@@ -310,7 +313,7 @@ def resolve_policy(spec: str | None, role: str, out_dir: Path, seed: int) -> str
     from agilepe.deploy.export import export_run
 
     target = out_dir / f"{role}.onnx"
-    if spec is not None and spec.endswith(".onnx"):
+    if spec is not None and (spec.endswith(".onnx") or spec.startswith("scripted:")):
         return spec
     if spec is not None:
         export_run(spec, role, target, force=True)
@@ -337,13 +340,16 @@ def resolve_policy(spec: str | None, role: str, out_dir: Path, seed: int) -> str
 
 def demo(pursuer, evader, duration: float, out, lockstep: bool = False, seed: int = 0) -> dict:
     """`agilepe deploy-demo`: the deployed match and the same match in pure simulation."""
-    from agilepe.deploy.policy import OnnxPolicy
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     p_path = resolve_policy(pursuer, "pursuer", out, seed)
     e_path = resolve_policy(evader, "evader", out, seed)
-    sim = sim_match(OnnxPolicy(p_path), OnnxPolicy(e_path), duration)
+    from agilepe.deploy.scripted import load_policy
+
+    pursuer_policy = load_policy(p_path)
+    env_cfg = pursuer_policy.info.env_config
+    sim = sim_match(pursuer_policy, load_policy(e_path, env_cfg), duration)
     deployed = run_match(p_path, e_path, duration, out, lockstep=lockstep)
     mode = "lockstep" if lockstep else "realtime"
     # Compared over the ticks both flew: a failsafe ends the deployed match, a crash the sim.

@@ -29,7 +29,6 @@ from agilepe.deploy import frames as F
 from agilepe.deploy.estimate import Estimator
 from agilepe.deploy.mavlink import mavlink
 from agilepe.deploy.observe import ObservationBuilder
-from agilepe.deploy.policy import OnnxPolicy
 from agilepe.deploy.safety import Response, Safety, SafetyConfig
 
 PHASES = ("preflight", "arming", "offboard", "takeoff", "policy", "landing", "done")
@@ -106,7 +105,9 @@ class FlightConfig(Validated):
 class Runtime:
     """The runtime of one vehicle: `tick(now)` at the control period, or `run()`."""
 
-    def __init__(self, policy: OnnxPolicy, cfg: FlightConfig, mocap, link, log=None, clock=None):
+    def __init__(self, policy, cfg: FlightConfig, mocap, link, log=None, clock=None):
+        """`policy`: an OnnxPolicy or a ScriptedRuntimePolicy (anything with `info` and a call
+        obs → (action, ctbr))."""
         info = policy.info
         env_cfg = info.env_config
         if len(cfg.mocap.bodies) != env_cfg.num_agents:
@@ -265,6 +266,8 @@ class Runtime:
         ready = now >= self.cfg.handover_at
         if ready and self.settled_since is not None and now - self.settled_since >= self.cfg.settle:
             self.builder.reset()  # the policy starts as an episode starts
+            if hasattr(self.policy, "reset"):
+                self.policy.reset()  # a script's memory too
             self._enter("policy", now)
             self._phase_policy(now, rec, est, own)
         elif now - self.flight_start > self.cfg.takeoff_timeout and ready:
