@@ -90,8 +90,11 @@ def test_safety_layer_units():
 
 @pytest.mark.slow
 def test_realtime_match(tmp_path):
-    """The real commands in four processes, 20 s of real time (about 90 s in all)."""
-    r = demo(None, None, duration=20.0, out=tmp_path, lockstep=False, seed=0)
+    """The real commands in four processes, 20 s of real time (about 90 s in all).
+
+    The loops run under SCHED_FIFO (as on a flight computer): other jobs on this shared 2-core
+    machine otherwise deschedule a vehicle for hundreds of milliseconds (a stale-mocap land)."""
+    r = demo(None, None, duration=20.0, out=tmp_path, lockstep=False, seed=0, priority=10)
     assert r["compared_ticks"] > 100
     assert r["difference"] <= TOLERANCE["realtime"], r
     ticks, events, _ = read_log(r["logs"][0])

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import os
 import sys
 from collections.abc import Callable
 
@@ -84,6 +85,11 @@ def cmd_vehicle(args: argparse.Namespace) -> int:
         refuse_arming=args.refuse_arming,
     )
     vehicle = SimVehicle(cfg, f"udpout:{host}:{port}", mocap, actuator=not args.no_actuator)
+    if args.priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.priority))
+        except (PermissionError, OSError) as e:
+            print(f"warning: --priority not applied ({e})", file=sys.stderr)
     stop = {"now": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
     print(
@@ -190,7 +196,13 @@ def cmd_deploy_demo(args: argparse.Namespace) -> int:
     from agilepe.deploy.demo import demo
 
     result = demo(
-        args.pursuer, args.evader, args.duration, args.out, lockstep=args.lockstep, seed=args.seed
+        args.pursuer,
+        args.evader,
+        args.duration,
+        args.out,
+        lockstep=args.lockstep,
+        seed=args.seed,
+        priority=args.priority,
     )
     print(json.dumps(result) if args.json else _demo_text(result))
     return 0
@@ -243,6 +255,7 @@ def add_commands(sub) -> None:
     p.add_argument("--refuse-arming", action="store_true", help="fail the arming checks")
     p.add_argument("--no-actuator", action="store_true", help="actuator delays and lag off")
     p.add_argument("--duration", type=float, default=1e9, help="seconds to run")
+    p.add_argument("--priority", type=int, default=0, help="SCHED_FIFO priority (0: normal)")
     p.set_defaults(func=cmd_vehicle)
 
     p = sub.add_parser("deploy-demo", help="two vehicles, two runtimes, a match; vs pure sim")
@@ -254,6 +267,9 @@ def add_commands(sub) -> None:
     p.add_argument("--out", default="runs/deploy-demo", help="folder for policies and logs")
     p.add_argument("--lockstep", action="store_true", help="one process on a simulated clock")
     p.add_argument("--seed", type=int, default=0, help="seed of the fresh random policies")
+    p.add_argument(
+        "--priority", type=int, default=0, help="SCHED_FIFO priority of the four loops (real time)"
+    )
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_deploy_demo)
 

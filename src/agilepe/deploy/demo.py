@@ -115,7 +115,13 @@ def sim_match(pursuer, evader, duration: float, obstacles=()) -> MatchResult:
 
 
 def _flight_cfg(
-    role: str, mav_port: int, mocap_port: int, duration: float, handover_at: float, log: str
+    role: str,
+    mav_port: int,
+    mocap_port: int,
+    duration: float,
+    handover_at: float,
+    log: str,
+    priority: int = 0,
 ):
     from agilepe.deploy.runtime import FlightConfig, MocapConfig
     from agilepe.deploy.safety import SafetyConfig
@@ -134,6 +140,9 @@ def _flight_cfg(
         # process is sometimes descheduled for 100-200 ms, which on a flight computer would be a
         # fault. The demo allows 300 ms; the default (100 ms) is for real flights.
         safety=SafetyConfig(stale_after=0.3),
+        # The vehicles' processes start after the runtimes and compile first.
+        mocap_timeout=STARTUP,
+        realtime_priority=priority,
     )
 
 
@@ -181,6 +190,7 @@ def run_match(
     out_dir: str | Path,
     lockstep: bool = False,
     settle_time: float = 7.0,
+    priority: int = 0,
 ) -> MatchResult:
     """Fly the match with two vehicles and two runtimes; logs go to `out_dir`."""
     out_dir = Path(out_dir)
@@ -195,7 +205,8 @@ def run_match(
             pursuer_path, evader_path, duration, logs, (mav_p, mav_e, moc_p, moc_e), settle_time
         )
     else:
-        _realtime(pursuer_path, evader_path, duration, logs, (mav_p, mav_e, moc_p, moc_e), out_dir)
+        ports = (mav_p, mav_e, moc_p, moc_e)
+        _realtime(pursuer_path, evader_path, duration, logs, ports, out_dir, priority)
     seen, events = match_from_logs(logs[0], env_cfg)
     return MatchResult(seen, events, logs)
 
@@ -205,7 +216,9 @@ STARTUP = 40.0
 compile, take off and settle (about 25 s on the loaded 2-core development machine)."""
 
 
-def _realtime(pursuer_path, evader_path, duration, logs, ports, out_dir: Path) -> None:
+def _realtime(
+    pursuer_path, evader_path, duration, logs, ports, out_dir: Path, priority: int = 0
+) -> None:
     """Four processes of the real commands: `agilepe vehicle` × 2 and `agilepe deploy` × 2."""
     import subprocess
     import sys
@@ -221,7 +234,7 @@ def _realtime(pursuer_path, evader_path, duration, logs, ports, out_dir: Path) -
         ("evader", evader_path, mav_e, moc_e, logs[1]),
     ):
         yaml_path = out_dir / f"flight-{role}.yaml"
-        dump_yaml(_flight_cfg(role, mav, moc, duration, handover, log), yaml_path)
+        dump_yaml(_flight_cfg(role, mav, moc, duration, handover, log, priority), yaml_path)
         out = open(out_dir / f"runtime-{role}.txt", "w")
         cmd = [*run, "deploy", "--policy", str(path), "--config", str(yaml_path)]
         if str(path).startswith("scripted:"):
@@ -238,7 +251,7 @@ def _realtime(pursuer_path, evader_path, duration, logs, ports, out_dir: Path) -
         cmd = [*run, "vehicle", "--udp", f"127.0.0.1:{mav}", "--system-id", str(v.system_id),
                "--start", str(v.start[0]), str(v.start[1]), "--yaw", str(v.start_yaw),
                "--mocap", f"127.0.0.1:{moc_p}", "--mocap", f"127.0.0.1:{moc_e}",
-               "--duration", str(STARTUP + duration + 30.0)]  # fmt: skip
+               "--duration", str(STARTUP + duration + 30.0), "--priority", str(priority)]  # fmt: skip
         vehicles.append(subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT))
     try:
         for p in runtimes:
@@ -338,7 +351,9 @@ def resolve_policy(spec: str | None, role: str, out_dir: Path, seed: int) -> str
     return str(target)
 
 
-def demo(pursuer, evader, duration: float, out, lockstep: bool = False, seed: int = 0) -> dict:
+def demo(
+    pursuer, evader, duration: float, out, lockstep: bool = False, seed: int = 0, priority: int = 0
+) -> dict:
     """`agilepe deploy-demo`: the deployed match and the same match in pure simulation."""
 
     out = Path(out)
@@ -350,7 +365,7 @@ def demo(pursuer, evader, duration: float, out, lockstep: bool = False, seed: in
     pursuer_policy = load_policy(p_path)
     env_cfg = pursuer_policy.info.env_config
     sim = sim_match(pursuer_policy, load_policy(e_path, env_cfg), duration)
-    deployed = run_match(p_path, e_path, duration, out, lockstep=lockstep)
+    deployed = run_match(p_path, e_path, duration, out, lockstep=lockstep, priority=priority)
     mode = "lockstep" if lockstep else "realtime"
     # Compared over the ticks both flew: a failsafe ends the deployed match, a crash the sim.
     n = min(deployed.policy_ticks, sim.policy_ticks)

@@ -114,6 +114,10 @@ class SimVehicle:
         self.touchdown: float | None = None
         self.events: list[tuple[float, str]] = []
         self.t0 = self.clock()
+        self.sim_time: float | None = None
+        """Simulated time (s, on the clock's scale) of the state: it advances one step per
+        step, so a pose's timestamp always matches its physics, even when the process falls
+        behind the wall clock (then the poses are old, and the runtime sees it)."""
         self._next = {"hb": 0.0, "tel": 0.0, "ext": 0.0}
         self.gcs_heartbeat: float | None = None
         self._warm_up()
@@ -284,6 +288,10 @@ class SimVehicle:
     def step(self) -> None:
         """Read MAVLink, fly one simulation step, publish telemetry and the mocap pose."""
         now = self.clock()
+        if self.sim_time is None or now - self.sim_time > 0.1:
+            self.sim_time = now  # start, or frozen for a while: resume from the wall clock
+        else:
+            self.sim_time += self.sim_cfg.control_dt
         while (msg := self.conn.recv_match(blocking=False)) is not None:
             if msg.get_type() != "BAD_DATA":
                 self._handle(msg, now)
@@ -302,7 +310,7 @@ class SimVehicle:
     def _publish(self, now: float) -> None:
         pos, quat = self.pos, self.quat
         for m in self.mocap:
-            m.send(self.cfg.system_id, now, pos, quat)
+            m.send(self.cfg.system_id, self.sim_time, pos, quat)
         ms = int((now - self.t0) * 1e3) & 0xFFFFFFFF
         if now >= self._next["hb"]:
             self._next["hb"] = now + 1.0
