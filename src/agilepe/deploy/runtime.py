@@ -134,6 +134,7 @@ class Runtime:
         self.hold_point: np.ndarray | None = None
         self.takeoff_from: np.ndarray | None = None
         self.settled_since: float | None = None
+        self.stream_since: float | None = None
         self._last_land_request = -math.inf
         self._kill_sent: float | None = None
         self._events_logged = 0
@@ -222,7 +223,7 @@ class Runtime:
         # PX4 refuses OFFBOARD unless setpoints are already streaming: stream the ground pose.
         self._send_position(own.pos, self.cfg.start_yaw)
         rec["sent"] = "position"
-        if self.takeoff_from is None:
+        if self.stream_since is None:
             self.takeoff_from = own.pos.copy()
             self.stream_since = now
         if now - self.stream_since >= self.cfg.preflight_stream:

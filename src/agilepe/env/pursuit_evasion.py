@@ -225,7 +225,9 @@ class PursuitEvasion:
     ) -> tuple[Array, Array]:
         """(history, since_seen) with this step's masked opponent entries pushed in (pure)."""
         opp = self._tables["opp"]
-        rel = jnp.concatenate([take(pos, opp) - pos[:, None], take(vel, opp) - vel[:, None]], axis=-1)
+        rel = jnp.concatenate(
+            [take(pos, opp) - pos[:, None], take(vel, opp) - vel[:, None]], axis=-1
+        )
         rel = jnp.where(vis_obs[..., None], rel, self.cfg.mask_value)
         entry = jnp.concatenate([rel, vis_obs[..., None].astype(rel.dtype)], axis=-1)
         history = jnp.concatenate([entry, history[..., : -observation.ENTRY]], axis=-1)
