@@ -79,6 +79,12 @@ def _track(pos, vel, quat, pos_ref, vel_ref, yaw, cfg: SimConfig, ctrl: Controll
     return action_to_ctbr(track(pos, vel, quat, pos_ref, vel_ref, yaw, cfg, ctrl), cfg)
 
 
+def _yaw(q: np.ndarray) -> float:
+    """Heading (rad, ENU) of a (w, x, y, z) attitude; NumPy, since eager JAX costs ~1 ms a call."""
+    w, x, y, z = q
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
 class SimVehicle:
     """One simulated PX4 vehicle; call `step()` at `cfg.step` intervals (or `run`)."""
 
@@ -242,7 +248,7 @@ class SimVehicle:
             else:
                 pos_ref, yaw = self.setpoint[1]
                 return self._fly_to(pos_ref, np.zeros(3), yaw)
-        yaw = float(Q.yaw(jnp.asarray(self.quat)))
+        yaw = _yaw(self.quat)
         if self.mode == "auto.land":
             ref = self.hold_target if self.hold_target is not None else self.pos
             target = np.array([ref[0], ref[1], self.pos[2]])
@@ -265,8 +271,8 @@ class SimVehicle:
             if self.landed == ON_GROUND and pos[2] > 0.05:
                 self.landed = IN_AIR
             return
-        yaw = float(Q.yaw(jnp.asarray(self.quat)))
-        level = Q.from_euler(jnp.float32(0), jnp.float32(0), jnp.float32(yaw))
+        yaw = _yaw(self.quat)
+        level = jnp.asarray([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)], jnp.float32)
         self.state = self.state.replace(
             pos=jnp.asarray([pos[0], pos[1], 0.0], jnp.float32),
             vel=jnp.zeros(3, jnp.float32),
