@@ -1,6 +1,12 @@
 """Shared test fixtures."""
 
+import os
+
 import pytest
+
+# Tests compile from scratch: `agilepe` commands run in-process leave the user's persistent
+# compilation cache alone (a test that measures the cache sets its own folder).
+os.environ.setdefault("AGILEPE_COMPILE_CACHE", "0")
 
 from agilepe.sim.config import ActuatorConfig, RandomizationConfig, SimConfig
 

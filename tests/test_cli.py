@@ -41,7 +41,7 @@ def test_fly_table_output(capsys):
             "actuator.thrust_delay = 2.0 is out of range",
         ),
         (["fly", "--set", "substeps"], "must look like field.path=value"),
-        (["fly", "--duration", "-1"], "--duration must be > 0"),
+        (["fly", "--duration", "-1"], "--duration = -1: must be in [0.1, 60] seconds"),
         (["config", "/nonexistent.yaml"], "config file not found"),
     ],
 )

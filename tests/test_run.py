@@ -166,7 +166,7 @@ def test_both_roles_alternate_and_a_run_can_be_an_opponent(tmp_path):
 
 def test_cli_errors_for_bad_runs(tmp_path, capsys):
     assert main(["train", "--resume", str(tmp_path / "nothing")]) == 2
-    assert "no run there" in capsys.readouterr().err
+    assert "no such directory" in capsys.readouterr().err
     run = TrainRun.create(tiny(), tmp_path / "run")
     run.train(max_iterations=2)
     path = C.latest(tmp_path / "run")

@@ -2,6 +2,9 @@
 
 import sys
 
-from agilepe.cli import main
+try:
+    from agilepe.cli import main
+except KeyboardInterrupt:  # Ctrl-C while the first modules load
+    sys.exit(130)
 
 sys.exit(main())

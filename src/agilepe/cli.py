@@ -5,17 +5,35 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
+import os
 import sys
 
+import yaml
+
 from agilepe import __version__
-from agilepe.config import ConfigError, field_docs, load_yaml, override, to_dict
+from agilepe.config import (
+    SECTIONS,
+    ConfigError,
+    field_docs,
+    from_dict,
+    load_yaml,
+    override,
+    range_text,
+    read_yaml,
+    to_dict,
+)
+
+FLY_DURATION = (0.1, 60.0)
+"""Allowed `fly --duration` in seconds (the maneuvers need a few control steps; one Python
+step per 16 ms)."""
 
 
 def _sim_config(args: argparse.Namespace):
     from agilepe.sim.config import SimConfig
 
-    cfg = load_yaml(SimConfig, args.config) if args.config else SimConfig()
-    return override(cfg, args.set or [])
+    cfg = load_yaml(SimConfig, args.config, SECTIONS["sim"]) if args.config else SimConfig()
+    return override(cfg, args.set or [], SECTIONS["sim"])
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
@@ -25,6 +43,9 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
     from agilepe.sim import maneuvers
 
+    lo, hi = FLY_DURATION
+    if not (math.isfinite(args.duration) and lo <= args.duration <= hi):
+        raise ConfigError(f"--duration = {args.duration:g}: must be in [{lo:g}, {hi:g}] seconds")
     cfg = _sim_config(args)
     console = Console()
     strength = 1.0 if args.randomize else 0.0
@@ -72,30 +93,100 @@ def cmd_fly(args: argparse.Namespace) -> int:
     return 0
 
 
-def _print_config(cls, prefix: str = "") -> None:
-    docs = field_docs(cls)
-    for f in dataclasses.fields(cls):
-        default = f.default_factory() if f.default is dataclasses.MISSING else f.default
-        if dataclasses.is_dataclass(default):
-            print(f"{prefix}{f.name}:  # {docs.get(f.name, '')}")
-            _print_config(type(default), prefix + "  ")
-        else:
-            rng = f.metadata.get("range")
-            limits = f"  [{rng[0]}, {rng[1]}]" if rng else ""
-            value = json.dumps(to_dict(default) if isinstance(default, tuple) else default)
-            print(f"{prefix}{f.name}: {value}  # {docs.get(f.name, '')}{limits}")
+def _tree_classes() -> dict[str, type]:
+    """The config class of each section of the one tree (`config.SECTIONS`)."""
+    from agilepe.env.config import EnvConfig
+    from agilepe.league.config import SelfPlayConfig
+    from agilepe.rl.config_train import TrainConfig
+    from agilepe.sim.config import SimConfig
+
+    return {"league": SelfPlayConfig, "train": TrainConfig, "env": EnvConfig, "sim": SimConfig}
+
+
+SECTION_USERS = {
+    "league": "agilepe league, agilepe demo",
+    "train": "agilepe train (and a run's config.yaml)",
+    "env": "agilepe eval, agilepe replay",
+    "sim": "agilepe fly",
+}
+
+
+def _print_config(cfg, prefix: str) -> None:
+    """Every field of `cfg` as `full.path: value  # doc  range`, one per line."""
+    docs = field_docs(type(cfg))
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        path = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(value):
+            print(f"# {path}: {docs.get(f.name, '')}")
+            _print_config(value, path + ".")
+            continue
+        rng = f.metadata.get("range")
+        limits = f"  {range_text(*rng)}" if rng else ""
+        if "choices" in f.metadata:
+            limits = "  one of " + ", ".join(f.metadata["choices"])
+        shown = json.dumps(to_dict(value) if isinstance(value, tuple) else value)
+        print(f"{path}: {shown}  # {docs.get(f.name, '')}{limits}")
+
+
+def _detect(data: dict) -> str:
+    """The smallest section of the tree whose config holds every top-level key of `data`."""
+    classes = _tree_classes()
+    for name in ("sim", "env", "train", "league"):
+        if set(data) <= {f.name for f in dataclasses.fields(classes[name])}:
+            return name
+    from_dict(classes["league"], data)  # raises the unknown-field error of the whole tree
+    return "league"
+
+
+def _section_config(name: str, preset: str | None):
+    """The values a command of section `name` starts from: its preset, else the defaults."""
+    if name == "train":
+        from agilepe.rl.config_train import load_config
+
+        return load_config(preset or "quick")
+    if name == "league":
+        from agilepe.league.commands import load_league_config
+
+        return load_league_config(preset or "quick")
+    if preset:
+        raise ConfigError(f"--preset applies to train and league configs, not to {name}")
+    return _tree_classes()[name]()
 
 
 def cmd_config(args: argparse.Namespace) -> int:
-    """Show the configuration with documentation, or validate a YAML file."""
-    from agilepe.sim.config import SimConfig
-
-    if args.file:
-        cfg = load_yaml(SimConfig, args.file)
-        print(f"{args.file}: valid")
-        print(json.dumps(to_dict(cfg), indent=2))
-    else:
-        _print_config(SimConfig)
+    """Show any config of the tree (with --set applied), or validate a YAML file."""
+    what = args.what
+    classes = _tree_classes()
+    if what is None or what in classes:
+        if what is None and (args.set or args.preset):
+            raise ConfigError("--set and --preset need a section: agilepe config train --set …")
+        names = [what] if what else ["league"]
+        for name in names:
+            section = SECTIONS[name]
+            cfg = override(_section_config(name, args.preset), args.set or [], section)
+            if args.yaml:
+                print(yaml.safe_dump(to_dict(cfg), sort_keys=False), end="")
+                continue
+            print(f"# {name} config, used by {SECTION_USERS[name]}; every line is a --set path")
+            if what is None:
+                print(
+                    "# the whole tree with its defaults; `agilepe config train` (or league, env, "
+                    "sim) shows what that command starts from, its preset included"
+                )
+            prefix = ".".join(section) + "." if section else ""
+            _print_config(cfg, prefix)
+        return 0
+    data = read_yaml(what)
+    name = _detect(data)
+    section = SECTIONS[name]
+    try:
+        cfg = from_dict(classes[name], data)
+    except ConfigError as e:
+        raise ConfigError(f"{what}: {e}") from None
+    cfg = override(cfg, args.set or [], section)
+    print(f"{what}: valid {name} config ({SECTION_USERS[name]})")
+    print(json.dumps(to_dict(cfg), indent=2))
     return 0
 
 
@@ -106,27 +197,64 @@ def build_parser() -> argparse.ArgumentParser:
         description="AgilePE: agile quadrotor pursuit-evasion by self-play RL, in JAX.",
     )
     parser.add_argument("--version", action="version", version=f"agilepe {__version__}")
+    parser.add_argument(
+        "--no-compile-cache",
+        action="store_true",
+        help="do not use the persistent compilation cache (also: AGILEPE_COMPILE_CACHE=0; "
+        "AGILEPE_COMPILE_CACHE=DIR moves it from ~/.cache/agilepe/jax)",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
     def sim_options(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--config", help="simulator config YAML (fields not given keep defaults)")
+        p.add_argument(
+            "--config",
+            help="simulator config YAML (fields not given keep defaults); a run's config.yaml "
+            "or a league.yaml gives its simulator section",
+        )
         p.add_argument(
             "--set",
             action="append",
             metavar="FIELD=VALUE",
-            help="override one config field, e.g. --set actuator.thrust_delay=0.05 (repeatable)",
+            help="override one config field, e.g. --set actuator.thrust_delay=0.05, or its full "
+            "path train.env.sim.actuator.thrust_delay (repeatable; `agilepe config sim`)",
         )
 
     p = sub.add_parser("fly", help="fly scripted CTBR maneuvers and print the measured response")
     sim_options(p)
-    p.add_argument("--duration", type=float, default=3.0, help="flight time in seconds")
-    p.add_argument("--seed", type=int, default=0, help="PRNG seed")
+    lo, hi = FLY_DURATION
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=3.0,
+        help=f"flight time in seconds, in [{lo:g}, {hi:g}] (default 3)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
     p.add_argument("--randomize", action="store_true", help="domain randomization on")
     p.add_argument("--json", action="store_true", help="print the measurements as JSON")
     p.set_defaults(func=cmd_fly)
 
-    p = sub.add_parser("config", help="show the documented defaults, or validate a YAML file")
-    p.add_argument("file", nargs="?", help="YAML file to validate")
+    p = sub.add_parser(
+        "config",
+        help="show any config (league, train, env, sim) with its --set paths, or validate a file",
+        description="Every field of the one config tree, one line each: its full path (what "
+        "--set takes, for every command), value, documentation and allowed range. "
+        "`agilepe config train` shows what `agilepe train` starts from (the quick preset); "
+        "`agilepe config FILE` validates a file of any section (a run's config.yaml, a "
+        "league.yaml, a preset, an env or simulator config).",
+    )
+    p.add_argument(
+        "what",
+        nargs="?",
+        metavar="SECTION|FILE",
+        help="league, train, env or sim; or a YAML file to validate (default: the whole tree)",
+    )
+    p.add_argument(
+        "--preset", help="with train or league: the preset to start from (default quick)"
+    )
+    p.add_argument(
+        "--set", action="append", metavar="FIELD=VALUE", help="override a field, then show it"
+    )
+    p.add_argument("--yaml", action="store_true", help="print the values as a YAML file")
     p.set_defaults(func=cmd_config)
 
     from agilepe.demo import add_command as add_demo
@@ -142,27 +270,46 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the `agilepe` console command."""
-    args = build_parser().parse_args(argv)
-    if getattr(args, "duration", 1.0) <= 0:
-        print("error: --duration must be > 0 seconds", file=sys.stderr)
-        return 2
+def _quiet_stdout() -> None:
+    """After a broken pipe: send what is left of stdout nowhere, so exit stays silent."""
     try:
-        return args.func(args)
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the `agilepe` console command: every expected failure is a message."""
+    try:
+        args = build_parser().parse_args(argv)
+        if not args.no_compile_cache:
+            from agilepe.cli_support import enable_compilation_cache
+
+            enable_compilation_cache()
+        code = args.func(args)
+        sys.stdout.flush()
+        return code
+    except BrokenPipeError:  # output piped into `head` and the like
+        _quiet_stdout()
+        return 0
+    except KeyboardInterrupt:
+        print("\ninterrupted", file=sys.stderr)
+        return 130
     except Exception as e:
         from agilepe.rl.checkpoint import CheckpointError
 
-        if isinstance(e, CheckpointError | FloatingPointError):
+        if isinstance(e, ConfigError | CheckpointError):
             print(f"error: {e}", file=sys.stderr)
-            return 2 if isinstance(e, CheckpointError) else 1
+            return 2
+        if isinstance(e, FloatingPointError):
+            print(f"error: {e}", file=sys.stderr)
+            return 1
+        if isinstance(e, OSError):  # a disk or permission problem while writing results
+            where = f": {e.filename}" if e.filename else ""
+            print(f"error: {e.strerror or e}{where}", file=sys.stderr)
+            return 1
         raise
-    except BrokenPipeError:  # output piped into `head` and the like
-        sys.stderr.close()
-        return 0
 
 
 if __name__ == "__main__":

@@ -50,11 +50,19 @@ def nested(cls: type) -> Any:
     return dataclasses.field(default_factory=cls)
 
 
-def _range_text(lo, hi, lo_open, hi_open) -> str:
+def _number(x: float) -> str:
+    """A range limit as written: 1048576 and 0.5 as they are, 10**13 as 1e+13."""
+    if float(x).is_integer() and abs(x) < 1e7:
+        return str(int(x))
+    return f"{x:g}"
+
+
+def range_text(lo, hi, lo_open=False, hi_open=False) -> str:
+    """An allowed range in interval notation, as every message and `agilepe config` show it."""
     left = "(" if lo_open else "["
     right = ")" if hi_open else "]"
-    lo_s = "-inf" if lo is None else f"{lo:g}"
-    hi_s = "inf" if hi is None else f"{hi:g}"
+    lo_s = "-inf" if lo is None else _number(lo)
+    hi_s = "inf" if hi is None else _number(hi)
     return f"{left}{lo_s}, {hi_s}{right}"
 
 
@@ -76,6 +84,8 @@ def _coerce(name: str, value: Any, tp: Any) -> Any:
             raise ConfigError(f"{name} must be true or false, got {value!r}")
         return value
     if tp is int:
+        if isinstance(value, float) and value.is_integer() and abs(value) < 2**63:
+            return int(value)  # 1e6 written as a float
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{name} must be an integer, got {value!r}")
         return value
@@ -126,7 +136,7 @@ def _check_field(name: str, value: Any, f: dataclasses.Field) -> None:
             if not _in_range(float(x), lo, hi, lo_open, hi_open):
                 raise ConfigError(
                     f"{name} = {value!r} is out of range: must be in "
-                    f"{_range_text(lo, hi, lo_open, hi_open)}"
+                    f"{range_text(lo, hi, lo_open, hi_open)}"
                 )
     if "choices" in f.metadata and value not in f.metadata["choices"]:
         opts = ", ".join(f.metadata["choices"])
@@ -159,16 +169,26 @@ class Validated:
         validate(self)
 
 
+def _unknown(prefix: str, key: str, names: set[str]) -> ConfigError:
+    """ "unknown field" with the nearest allowed name and the whole list."""
+    import difflib
+
+    near = difflib.get_close_matches(key, sorted(names), n=1)
+    hint = f" (did you mean {prefix}{near[0]}?)" if near else ""
+    return ConfigError(
+        f"unknown field {prefix}{key}{hint}; allowed fields"
+        f"{' of ' + prefix.rstrip('.') if prefix else ''}: {', '.join(sorted(names))}"
+    )
+
+
 def from_dict(cls: type[C], data: dict, prefix: str = "") -> C:
     """Build a config from a (possibly partial) nested mapping; unknown keys are errors."""
     if not isinstance(data, dict):
         raise ConfigError(f"{prefix or 'config'} must be a mapping, got {data!r}")
     names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
+    unknown = sorted(set(data) - names, key=str)
     if unknown:
-        raise ConfigError(
-            f"unknown field {prefix}{unknown[0]}; allowed fields: {', '.join(sorted(names))}"
-        )
+        raise _unknown(prefix, str(unknown[0]), names)
     hints = typing.get_type_hints(cls)
     kwargs = {k: _coerce(prefix + k, v, hints[k]) for k, v in data.items()}
     try:
@@ -191,15 +211,97 @@ def to_dict(cfg: Any) -> dict:
     return conv(cfg)
 
 
-def load_yaml(cls: type[C], path: str | Path) -> C:
-    """Load and validate a config of type `cls` from a YAML file (missing fields keep defaults)."""
+SECTIONS: dict[str, tuple[str, ...]] = {
+    "league": (),
+    "train": ("train",),
+    "env": ("train", "env"),
+    "sim": ("train", "env", "sim"),
+}
+"""The one config tree and where each command's config sits in it.
+
+The root is a league's config (`agilepe league`, `agilepe demo`); `train` is a training run's
+(`agilepe train`; its run's config.yaml), `train.env` the environment's (`agilepe eval`,
+`replay`), `train.env.sim` the simulator's (`agilepe fly`). Every field has one full path from
+the root, e.g. `train.env.sim.actuator.thrust_delay`, which every command accepts; a command
+also accepts a path relative to its own section (`actuator.thrust_delay` for fly) or to any
+section between (`env.sim.actuator.thrust_delay` for fly, eval and train).
+"""
+
+
+def full_path(path: str, section: tuple[str, ...]) -> str:
+    """The full tree path of a field given relative to `section`."""
+    return ".".join([*section, path]) if path else ".".join(section)
+
+
+def rebase(path: str, section: tuple[str, ...], cls: type) -> str:
+    """A dotted field path as the config class of `section` sees it (see `SECTIONS`)."""
+    parts = path.strip().split(".")
+    names = {f.name for f in dataclasses.fields(cls)}
+    if parts[0] in names or not section:
+        return ".".join(parts)
+    for k in range(len(section)):  # rooted at section[:k]: the path starts with section[k:]
+        rest = section[k:]
+        if tuple(parts[: len(rest)]) == rest and len(parts) > len(rest):
+            return ".".join(parts[len(rest) :])
+    if parts[0] in section:  # a path of the tree outside this command's section
+        where = ".".join(section)
+        raise ConfigError(
+            f"field {path} is outside this command's config: it reads only {where}.* "
+            f"(give fields as {where}.FIELD, or relative to it)"
+        )
+    return ".".join(parts)  # an unknown name: override says so
+
+
+def read_yaml(path: str | Path) -> dict:
+    """The mapping in a YAML file; every way reading it can fail is a ConfigError."""
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(f"config file not found: {path}") from None
+    except IsADirectoryError:
+        raise ConfigError(f"config file {path}: is a folder, not a YAML file") from None
+    except UnicodeDecodeError:
+        raise ConfigError(
+            f"config file {path}: not a text file (not UTF-8); expected YAML"
+        ) from None
+    except OSError as e:
+        raise ConfigError(f"config file {path}: cannot be read ({e.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
     except yaml.YAMLError as e:
         raise ConfigError(f"{path}: not valid YAML: {e}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: a config file must hold a mapping of fields, got {data!r}")
+    return data
+
+
+def section_data(data: dict, cls: type, section: tuple[str, ...] = ()) -> dict:
+    """The part of a config mapping that belongs to `cls` at `section` of the tree.
+
+    A file written for the command's own section is used as it is; a file of a section above
+    it (a run's config.yaml, a league.yaml) contributes its sub-mapping for `section`.
+    """
+    names = {f.name for f in dataclasses.fields(cls)}
+    if set(data) <= names or not section:
+        return data
+    for k in range(len(section) - 1, -1, -1):
+        sub: Any = data
+        for part in section[k:]:
+            sub = sub.get(part) if isinstance(sub, dict) else None
+        if isinstance(sub, dict):
+            return sub
+    return data
+
+
+def load_yaml(cls: type[C], path: str | Path, section: tuple[str, ...] = ()) -> C:
+    """Load and validate a config of type `cls` from a YAML file (missing fields keep defaults).
+
+    With `section`, a file of a larger config that holds this section is accepted too.
+    """
+    data = section_data(read_yaml(path), cls, section)
     try:
         return from_dict(cls, data)
     except ConfigError as e:
@@ -211,22 +313,56 @@ def dump_yaml(cfg: Any, path: str | Path) -> None:
     Path(path).write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
 
 
-def override(cfg: C, assignments: list[str]) -> C:
-    """Apply `a.b.c=value` overrides (values parsed as YAML) and revalidate."""
+def _value(raw: str) -> Any:
+    """A --set value: YAML, with plain numbers such as 1e6 or nan read as numbers."""
+    try:
+        value = yaml.safe_load(raw)
+    except yaml.YAMLError as e:
+        raise ConfigError(f"value {raw!r} is not valid YAML: {e}") from None
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return value
+    return value
+
+
+def override(cfg: C, assignments: list[str], section: tuple[str, ...] = ()) -> C:
+    """Apply `a.b.c=value` overrides (values parsed as YAML) and revalidate.
+
+    Paths are relative to `cfg`, or (with `section`, see `SECTIONS`) full tree paths.
+    """
     data = to_dict(cfg)
     for item in assignments:
         if "=" not in item:
             raise ConfigError(f"override {item!r} must look like field.path=value")
         key, raw = item.split("=", 1)
+        key = key.strip()
+        if not key or any(not p for p in key.split(".")):
+            raise ConfigError(f"override {item!r}: the field path is empty or has an empty part")
+        key = rebase(key, section, type(cfg))
         node = data
-        parts = key.strip().split(".")
+        cls: Any = type(cfg)
+        prefix = ""
+        parts = key.split(".")
         for p in parts[:-1]:
             if not isinstance(node.get(p), dict):
-                raise ConfigError(f"unknown field {key}")
+                names = {f.name for f in dataclasses.fields(cls)}
+                if p in names:
+                    raise ConfigError(f"{prefix}{p} is a value, not a section: --set {prefix}{p}=…")
+                raise _unknown(prefix, p, names)
+            cls = typing.get_type_hints(cls)[p]
             node = node[p]
+            prefix += p + "."
         if parts[-1] not in node:
-            raise ConfigError(f"unknown field {key}")
-        node[parts[-1]] = yaml.safe_load(raw)
+            names = {f.name for f in dataclasses.fields(cls)}
+            raise _unknown(prefix, parts[-1], names)
+        if isinstance(node[parts[-1]], dict):
+            raise ConfigError(
+                f"{key} is a section, not a value: set one of its fields, e.g. "
+                f"--set {key}.{next(iter(node[parts[-1]]))}=…"
+            )
+        node[parts[-1]] = _value(raw)
     return from_dict(type(cfg), data)
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from agilepe.cli_support import GracefulStop, check_out_dir, check_writable
 from agilepe.config import ConfigError
 
 DEMO_SETS = [
@@ -45,20 +46,31 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if args.episodes < 1:  # checked before the training it would otherwise follow
         raise ConfigError(f"--episodes = {args.episodes}: must be at least 1")
     out = Path(args.out)
-    if (out / CONFIG_FILE).exists():
+    if out.is_dir() and (out / CONFIG_FILE).exists():
+        if args.set:
+            raise ConfigError(
+                f"--set: {out} already holds a league, which continues with its stored config; "
+                "drop --set or choose another --out"
+            )
+        check_writable(out, "--out")
         run = LeagueRun.resume(out)
         state = "finished; re-evaluating" if run.done else "continuing"
         print(f"{out} already holds a league ({state})", file=sys.stderr)
-    elif out.exists() and any(out.iterdir()):
-        raise ConfigError(
-            f"{out} is not empty and holds no league (an older demo's run?): "
-            "move it away or pick another --out"
-        )
     else:
         sets = [*DEMO_SETS, f"train.seed={args.seed}", *(args.set or [])]
-        run = LeagueRun.create(load_league_config("quick", None, sets), out)
+        cfg = load_league_config("quick", None, sets)
+        check_out_dir(out, "--out", "league")
+        run = LeagueRun.create(cfg, out)
     if not run.done:
-        run_league(run, quiet=args.quiet)
+        with GracefulStop() as stop:
+            run_league(run, quiet=args.quiet, should_stop=lambda: stop.requested)
+        if stop.requested and not run.done:
+            print(
+                f"{stop.name}: the league is checkpointed; run the same command again to "
+                "continue it",
+                file=sys.stderr,
+            )
+            return stop.exit_code
     report = report_markdown(out)
     print(f"cross-evaluating over {args.episodes} episodes per pair…", file=sys.stderr)
     cfg, env, pools, cross = crosseval_league(out, args.episodes, args.seed)

@@ -9,47 +9,43 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from agilepe.config import ConfigError, load_yaml, override
+from agilepe.cli_support import check_out_file
+from agilepe.config import SECTIONS, ConfigError, load_yaml, override
 from agilepe.env import EnvConfig, PursuitEvasion
-from agilepe.policies.scripted import REGISTRY, names, resolve
+from agilepe.policies.scripted import REGISTRY, names
 
 
 def env_from_args(args: argparse.Namespace) -> PursuitEvasion:
-    """The environment of `--env-config` and `--set` overrides (defaults otherwise)."""
-    cfg = (
-        load_yaml(EnvConfig, args.env_config) if getattr(args, "env_config", None) else EnvConfig()
-    )
-    return PursuitEvasion(override(cfg, getattr(args, "set", None) or []))
+    """The environment of `--env-config` and `--set` overrides (defaults otherwise).
+
+    The file may be an env config, a run's config.yaml or a league.yaml (their `env`
+    section is used); `--set` takes env paths (`sim.actuator.thrust_delay`) or full tree
+    paths (`train.env.sim.actuator.thrust_delay`).
+    """
+    path = getattr(args, "env_config", None)
+    cfg = load_yaml(EnvConfig, path, SECTIONS["env"]) if path else EnvConfig()
+    return PursuitEvasion(override(cfg, getattr(args, "set", None) or [], SECTIONS["env"]))
 
 
 def load_policy(spec: str, role: str, env: PursuitEvasion | None = None):
-    """(policy, params) from a command-line name: `scripted:<name>[:omniscient]` or a run dir.
+    """(policy, params) from a command-line name (`rl.run.SPEC_HELP`): a scripted policy, a
+    train run or one of its checkpoints, a league member.
 
     A learned policy acts deterministically (its mean action). With `env`, its observation
     size must match the environment's.
     """
-    if spec.startswith("scripted:"):
-        policy = resolve(spec)
-        if policy.role != role:
-            raise ConfigError(f"{spec} is a scripted {policy.role}, but --{role} needs a {role}")
-        return policy, None
-    if Path(spec).is_dir():
-        from agilepe.rl.run import load_learned
+    from agilepe.rl.run import load_spec
 
-        policy, params, cfg = load_learned(spec, role, deterministic=True)
-        if env is not None:
-            trained = PursuitEvasion(cfg.env).obs_dim
-            if trained != env.obs_dim:
-                raise ConfigError(
-                    f"{spec} was trained on {trained}-dim observations, this env gives "
-                    f"{env.obs_dim}: use the run's env config (--env-config {spec}/config.yaml "
-                    "does not apply; pass matching --set options)"
-                )
-        return policy, params
-    raise ConfigError(
-        f"--{role} {spec!r}: expected scripted:<name> (see `agilepe list-opponents`) or a run "
-        "directory such as runs/NAME"
-    )
+    policy, params, cfg = load_spec(spec, role, deterministic=True, flag=f"--{role}")
+    if env is not None and cfg is not None:
+        trained = PursuitEvasion(cfg.env).obs_dim
+        if trained != env.obs_dim:
+            raise ConfigError(
+                f"--{role} {spec} was trained on {trained}-dim observations, this env gives "
+                f"{env.obs_dim}: pass the run's env config (--env-config {spec}/config.yaml) "
+                "or matching --set options"
+            )
+    return policy, params
 
 
 def cmd_list_opponents(args: argparse.Namespace) -> int:
@@ -85,6 +81,36 @@ def play_args(args: argparse.Namespace, env: PursuitEvasion, record: int = 0) ->
     )
 
 
+MAX_EPISODES = 65_536
+"""Most episodes of one match (one arena each, all in memory at once)."""
+
+
+def print_table(rows: list[dict]) -> None:
+    """The scripted league table for the terminal: two lines per cell, no Markdown."""
+    from rich.console import Console
+    from rich.table import Table
+
+    ps = list(dict.fromkeys(r["pursuer"] for r in rows))
+    es = list(dict.fromkeys(r["evader"] for r in rows))
+    get = {(r["pursuer"], r["evader"]): r for r in rows}
+    short = lambda s: s.removeprefix("scripted:")
+    table = Table(
+        title="pursuer in-FOV rate (mean ± 95 % CI); capture % / out-of-bounds %",
+        show_lines=True,
+    )
+    table.add_column("pursuer \\ evader")
+    for e in es:
+        table.add_column(short(e), justify="right")
+    for p in ps:
+        cells = [
+            f"{r['in_fov_rate']:.3f} ± {r['in_fov_ci95']:.3f}\n"
+            f"{100 * r['capture']:.0f} / {100 * r['out_of_bounds']:.0f}"
+            for r in (get[(p, e)] for e in es)
+        ]
+        table.add_row(short(p), *cells)
+    Console().print(table)
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     """Play one pursuer against one evader, or (--table) every scripted pair."""
     from rich.console import Console
@@ -92,8 +118,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     from agilepe.eval.table import markdown, scripted_table, summarize
 
-    if args.episodes < 1:
-        raise ConfigError(f"--episodes = {args.episodes} must be ≥ 1")
+    if not 1 <= args.episodes <= MAX_EPISODES:
+        raise ConfigError(f"--episodes = {args.episodes}: must be in [1, {MAX_EPISODES}]")
     env = env_from_args(args)
     strength = np.float32(1.0 if args.randomize else 0.0)
     console = Console(stderr=True)
@@ -110,8 +136,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
             )
         if args.json:
             print(json.dumps(rows))
-        else:
+        elif args.markdown:
             print(markdown(rows))
+        else:
+            print_table(rows)
         return 0
     with console.status(f"{args.episodes} episodes: {args.pursuer} vs {args.evader}…"):
         r = play_args(args, env)
@@ -136,9 +164,14 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+REPLAY_FORMATS = {".png": "png", ".jpg": "jpeg", ".jpeg": "jpeg", ".svg": "svg", ".pdf": "pdf"}
+"""Image formats `replay --out` writes, by the file's suffix."""
+
+
 def write_replay(path: str | Path, env: PursuitEvasion, result: dict) -> Path:
-    """PNG of the trajectories a `play(..., record=k)` result holds, one row per episode."""
-    from agilepe.viz.replay import plot_replay
+    """An image of the trajectories a `play(..., record=k)` result holds, one row per episode;
+    its format follows the suffix of `path` (`REPLAY_FORMATS`)."""
+    from agilepe.viz.replay import replay_figure
 
     r, titles = result, []
     for i in range(len(r["trajectory"]["lengths"])):
@@ -146,8 +179,7 @@ def write_replay(path: str | Path, env: PursuitEvasion, result: dict) -> Path:
         secs = r["length"][i] * env.cfg.sim.control_dt
         titles.append(f"episode {i}: in-FOV {r['in_fov_rate'][i]:.2f}, {secs:.1f} s {end}".strip())
     t = result["trajectory"]
-    return plot_replay(
-        path,
+    fig = replay_figure(
         t["pos"],
         t["vel"],
         t["quat"],
@@ -158,58 +190,76 @@ def write_replay(path: str | Path, env: PursuitEvasion, result: dict) -> Path:
         fov_half_angle_deg=env.cfg.fov_half_angle,
         titles=titles,
     )
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, format=REPLAY_FORMATS.get(path.suffix.lower(), "png"), dpi=100)
+    return path
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    """Play a few episodes and draw them (top and side views) into a PNG."""
+    """Play a few episodes and draw them (top and side views) into an image."""
     if not 1 <= args.episodes <= 16:
-        raise ConfigError(f"--episodes = {args.episodes} must be in [1, 16] (one row each)")
+        raise ConfigError(f"--episodes = {args.episodes}: must be in [1, 16] (one row each)")
+    out = check_out_file(args.out, "--out", tuple(REPLAY_FORMATS), args.force)
     env = env_from_args(args)
     r = play_args(args, env, record=args.episodes)
-    path = write_replay(args.out, env, r)
+    path = write_replay(out, env, r)
     print(f"{args.pursuer} (red) vs {args.evader} (blue): {args.episodes} episodes → {path}")
     return 0
 
 
 def add_commands(sub) -> None:
-    """Register `list-opponents` and `eval` on the `agilepe` sub-parser."""
+    """Register `list-opponents`, `eval` and `replay` on the `agilepe` sub-parser."""
+    from agilepe.rl.run import SPEC_HELP
+
     p = sub.add_parser("list-opponents", help="list the scripted pursuers and evaders")
     p.add_argument("--json", action="store_true", help="print as JSON")
     p.set_defaults(func=cmd_list_opponents)
 
+    def match_options(p, episodes: str) -> None:
+        p.add_argument(
+            "--pursuer", default="scripted:pn", help=f"{SPEC_HELP} (default scripted:pn)"
+        )
+        p.add_argument(
+            "--evader", default="scripted:flee", help="as --pursuer (default scripted:flee)"
+        )
+        p.add_argument("--episodes", type=int, help=episodes)
+        p.add_argument(
+            "--seed", type=int, default=0, help="PRNG seed of the initial conditions (default 0)"
+        )
+        p.add_argument(
+            "--randomize", action="store_true", help="domain randomization on (default nominal)"
+        )
+        p.add_argument(
+            "--env-config",
+            help="environment config YAML (an env config, or a run's config.yaml / league.yaml)",
+        )
+        p.add_argument(
+            "--set",
+            action="append",
+            metavar="FIELD=VALUE",
+            help="override an env field, e.g. --set sim.actuator.thrust_delay=0.05 or its full "
+            "path train.env.sim.actuator.thrust_delay (`agilepe config env` lists them)",
+        )
+
     p = sub.add_parser("eval", help="evaluate a pursuer against an evader (or the scripted table)")
-    p.add_argument(
-        "--pursuer",
-        default="scripted:pn",
-        help="scripted:<name> or runs/NAME (default scripted:pn)",
-    )
-    p.add_argument(
-        "--evader", default="scripted:flee", help="scripted:<name> or runs/NAME (default flee)"
-    )
-    p.add_argument("--episodes", type=int, default=512, help="episodes (one per arena)")
-    p.add_argument("--seed", type=int, default=0, help="PRNG seed of the initial conditions")
-    p.add_argument(
-        "--randomize", action="store_true", help="domain randomization on (default nominal)"
-    )
+    match_options(p, f"episodes, one per arena, in [1, {MAX_EPISODES}] (default 512)")
     p.add_argument(
         "--table", action="store_true", help="every scripted pursuer vs every scripted evader"
     )
-    p.add_argument("--env-config", help="environment config YAML")
     p.add_argument(
-        "--set", action="append", metavar="FIELD=VALUE", help="override an env config field"
+        "--markdown", action="store_true", help="with --table: print it as Markdown (README)"
     )
     p.add_argument("--json", action="store_true", help="print JSON")
-    p.set_defaults(func=cmd_eval)
+    p.set_defaults(func=cmd_eval, episodes=512)
 
-    p = sub.add_parser("replay", help="draw a few episodes of a pursuer vs an evader into a PNG")
-    p.add_argument("--pursuer", default="scripted:pn", help="scripted:<name> or runs/NAME")
-    p.add_argument("--evader", default="scripted:flee", help="scripted:<name> or runs/NAME")
-    p.add_argument("--episodes", type=int, default=3, help="episodes to draw (1 to 16)")
-    p.add_argument("--seed", type=int, default=0, help="PRNG seed of the initial conditions")
-    p.add_argument("--randomize", action="store_true", help="domain randomization on")
-    p.add_argument("--out", default="replay.png", help="PNG path (default replay.png)")
-    p.add_argument("--env-config", help="environment config YAML")
+    p = sub.add_parser("replay", help="draw a few episodes of a pursuer vs an evader into an image")
+    match_options(p, "episodes to draw, one row each, in [1, 16] (default 3)")
     p.add_argument(
-        "--set", action="append", metavar="FIELD=VALUE", help="override an env config field"
+        "--out",
+        default="replay.png",
+        help=f"image file, {', '.join(REPLAY_FORMATS)} (default replay.png); never replaced "
+        "without --force",
     )
-    p.set_defaults(func=cmd_replay)
+    p.add_argument("--force", action="store_true", help="replace an existing --out file")
+    p.set_defaults(func=cmd_replay, episodes=3)

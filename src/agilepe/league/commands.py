@@ -10,8 +10,18 @@ from pathlib import Path
 
 import yaml
 
+from agilepe.cli_support import (
+    GracefulStop,
+    check_out_dir,
+    check_run_dir,
+    check_writable,
+    refuse_existing,
+)
 from agilepe.config import ConfigError, from_dict, override
 from agilepe.rl.config_train import PRESETS_DIR, _merge, presets
+
+PAYOFF_FILES = ("payoff.json", "payoff.csv", "payoff.png")
+"""What `crosseval` writes (`eval.crosseval.write_outputs`)."""
 
 
 def load_league_config(preset: str, regime: str | None = None, sets: list[str] | None = None):
@@ -29,22 +39,67 @@ def load_league_config(preset: str, regime: str | None = None, sets: list[str] |
 
 
 def cmd_league(args: argparse.Namespace) -> int:
-    """Warm up, then train SP / FSP / PFSP rounds; resumable."""
+    """Warm up, then train SP / FSP / PFSP rounds; resumable; Ctrl-C or SIGTERM checkpoints."""
     from agilepe.league.report import report_markdown
     from agilepe.league.run import LeagueRun
+    from agilepe.rl import checkpoint as C
 
     if args.resume:
+        given = [
+            flag
+            for flag, v in (
+                ("--out", args.out),
+                ("--preset", args.preset),
+                ("--regime", args.regime),
+                ("--set", args.set),
+            )
+            if v is not None
+        ]
+        if given:
+            raise ConfigError(
+                f"--resume continues the league with its stored config ({args.resume}/"
+                f"league.yaml): {', '.join(given)} cannot change it. Drop "
+                f"{'it' if len(given) == 1 else 'them'}, or start a new league with --out"
+            )
+        check_run_dir(args.resume, "--resume", "league")
         run = LeagueRun.resume(args.resume)
+        if run.done:
+            print(
+                f"{run.run_dir} finished at iteration {run.iteration} ({run.round} rounds); "
+                "nothing to train",
+                file=sys.stderr,
+            )
+            print(report_markdown(run.run_dir))
+            return 0
     else:
         if not args.out:
             raise ConfigError("--out runs/NAME is required")
-        run = LeagueRun.create(load_league_config(args.preset, args.regime, args.set), args.out)
-    run_league(run, quiet=args.quiet)
+        cfg = load_league_config(args.preset or "quick", args.regime, args.set)
+        check_out_dir(args.out, "--out", "league")
+        run = LeagueRun.create(cfg, args.out)
+    try:
+        with GracefulStop() as stop:
+            run_league(run, quiet=args.quiet, should_stop=lambda: stop.requested)
+    except KeyboardInterrupt:
+        latest = C.latest(run.run_dir) or C.latest(run.run_dir / "warmup")
+        print(
+            f"\ninterrupted without saving; the latest checkpoint is {latest or 'none'}: "
+            f"continue with `agilepe league --resume {run.run_dir}`",
+            file=sys.stderr,
+        )
+        return 130
+    if stop.requested and not run.done:
+        latest = C.latest(run.run_dir) if run.sides else C.latest(run.run_dir / "warmup")
+        print(
+            f"\n{stop.name}: saved {latest}; continue with `agilepe league --resume {run.run_dir}`",
+            file=sys.stderr,
+        )
+        return stop.exit_code
     print(report_markdown(run.run_dir))
     return 0
 
 
-def run_league(run, quiet: bool = False) -> None:
+def run_league(run, quiet: bool = False, should_stop=None) -> None:
     """Train a league to its end under a progress bar (phase, iteration, training in-FOV)."""
     from rich.console import Console
     from rich.progress import (
@@ -93,8 +148,9 @@ def run_league(run, quiet: bool = False) -> None:
                 fov=f"{fov:.3f}",
             )
 
-        run.train(on_iteration=tick)
-        bar.update(task, completed=total)
+        run.train(on_iteration=tick, should_stop=should_stop)
+        if run.done:
+            bar.update(task, completed=total)
 
 
 def crosseval_league(run_dir, episodes: int, seed: int = 0, randomization: float = 0.0):
@@ -124,9 +180,16 @@ def cmd_crosseval(args: argparse.Namespace) -> int:
     """Every archived pursuer vs every archived evader (+ scripts): payoff JSON, CSV, PNG."""
     from agilepe.eval.crosseval import write_outputs
 
+    check_run_dir(args.run, "crosseval", "league")
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes = {args.episodes}: must be at least 1")
+    out = Path(args.out or args.run)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: is a file, not a folder")
+    refuse_existing([out / name for name in PAYOFF_FILES], "--out", args.force)
+    check_writable(out, "--out")
     randomization = 1.0 if args.randomize else 0.0
     cfg, _, _, result = crosseval_league(args.run, args.episodes, args.seed, randomization)
-    out = Path(args.out or args.run)
     paths = write_outputs(result, out, f"{cfg.regime.upper()} cross-evaluation (pursuer in-FOV)")
     if args.json:
         print(json.dumps(result))
@@ -147,13 +210,16 @@ def cmd_report(args: argparse.Namespace) -> int:
     """Print and write the per-iteration tables and the seed curves of league runs."""
     from agilepe.league.report import full_report
 
-    runs = [Path(r) for r in args.runs]
+    runs = [check_run_dir(r, "report", "league") for r in args.runs]
     if args.out:
         out = Path(args.out)
     elif len(runs) == 1:
         out = runs[0]
     else:
         out = Path(os.path.commonpath([r.resolve() for r in runs]))
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: is a file, not a folder")
+    check_writable(out, "--out")
     text, files = full_report(runs, out)
     print(text)
     print("\nwrote " + ", ".join(str(f) for f in files), file=sys.stderr)
@@ -162,22 +228,46 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 def add_commands(sub) -> None:
     """Register `league`, `crosseval` and `report`."""
-    p = sub.add_parser("league", help="bilateral self-play: warm-up, then SP / FSP / PFSP rounds")
-    p.add_argument("--regime", choices=("sp", "fsp", "pfsp"), help="opponent selection")
-    p.add_argument("--preset", default="quick", choices=presets(), help="default quick")
-    p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a field")
-    p.add_argument("--out", help="run directory, e.g. runs/NAME")
+    p = sub.add_parser(
+        "league",
+        help="bilateral self-play: warm-up, then SP / FSP / PFSP rounds",
+        description="A warm-up (both roles against the scripted opponents), then rounds of "
+        "SP, FSP or PFSP. Ctrl-C or SIGTERM checkpoints and exits; --resume continues.",
+    )
+    p.add_argument(
+        "--regime", choices=("sp", "fsp", "pfsp"), help="opponent selection (default pfsp)"
+    )
+    p.add_argument("--preset", choices=presets(), help="base config (default quick)")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="FIELD=VALUE",
+        help="override a field, e.g. --set rounds=3 --set train.env.sim.actuator.thrust_delay=0.05 "
+        "(`agilepe config league` lists every field)",
+    )
+    p.add_argument("--out", help="run directory to create (absent or empty), e.g. runs/NAME")
     p.add_argument("--resume", metavar="RUN", help="continue the league in this directory")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_league)
 
-    p = sub.add_parser("crosseval", help="payoff matrix of a league's pools (+ scripted)")
+    p = sub.add_parser(
+        "crosseval",
+        help="payoff matrix of a league's pools (+ scripted)",
+        description="Every archived pursuer against every archived evader, plus the scripted "
+        "row and column: payoff.json, payoff.csv and payoff.png, and the meta-game's Nash value. "
+        "Existing payoff files are never replaced without --force.",
+    )
     p.add_argument("run", help="league run directory")
-    p.add_argument("--episodes", type=int, default=64, help="episodes per pair")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=int, default=64, help="episodes per pair (default 64)")
+    p.add_argument(
+        "--seed", type=int, default=0, help="PRNG seed of the initial conditions (default 0)"
+    )
     p.add_argument("--randomize", action="store_true", help="domain randomization on")
     p.add_argument("--out", help="output directory (default: the run directory)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--force", action="store_true", help="replace existing payoff files")
+    p.add_argument(
+        "--json", action="store_true", help="print the payoff matrix and Nash value as JSON"
+    )
     p.set_defaults(func=cmd_crosseval)
 
     p = sub.add_parser(
@@ -186,6 +276,7 @@ def add_commands(sub) -> None:
     p.add_argument("runs", nargs="+", help="league run directories (several seeds: mean, band)")
     p.add_argument(
         "--out",
-        help="where report.md and curves.png go (default: the run, or the runs' common parent)",
+        help="where report.md, curves.png and curves.json go, regenerated from the runs "
+        "(default: the run, or the runs' common parent)",
     )
     p.set_defaults(func=cmd_report)

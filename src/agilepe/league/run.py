@@ -123,7 +123,7 @@ class LeagueRun:
         """The current TrainState of `role`'s learner."""
         return self.strategy.train_state(role)
 
-    def _warmup(self, on_iteration=None) -> None:
+    def _warmup(self, on_iteration=None, should_stop=None) -> None:
         """Run (or finish) the warm-up, then seed both pools with its policies."""
         wdir = self.run_dir / "warmup"
         if C.latest(wdir) is None and not (wdir / "config.yaml").exists():
@@ -131,7 +131,9 @@ class LeagueRun:
         else:
             warm = TrainRun.resume(wdir)
         if not warm.done:
-            warm.train(on_iteration=on_iteration)
+            warm.train(on_iteration=on_iteration, should_stop=should_stop)
+            if not warm.done:  # stopped: the warm-up checkpointed itself
+                return
         self._build({ln.role: ln.carry.train for ln in warm.learners})
         for role in ROLES:
             self._archive(role, "iter0", parent="warmup")
@@ -212,13 +214,19 @@ class LeagueRun:
         """Every round finished."""
         return bool(self.sides) and self.round >= self.cfg.rounds
 
-    def train(self, on_iteration=None, max_iterations: int | None = None) -> None:
-        """Warm up if needed, then play rounds until done (or `max_iterations` more)."""
+    def train(self, on_iteration=None, max_iterations: int | None = None, should_stop=None) -> None:
+        """Warm up if needed, then play rounds until done (or `max_iterations` more, or until
+        `should_stop()` is true: then it checkpoints first)."""
         if not self.sides:
-            self._warmup(on_iteration)
+            self._warmup(on_iteration, should_stop)
+            if not self.sides:
+                return
         count = 0
         with RunLogger(self.run_dir, self.iteration, self.cfg.train.tensorboard) as log:
             while not self.done and (max_iterations is None or count < max_iterations):
+                if should_stop is not None and should_stop():
+                    self.save(f"iter_{self.iteration:08d}", keep=3)
+                    break
                 row = self.step()
                 self.iteration += 1
                 count += 1

@@ -1,4 +1,4 @@
-"""`agilepe train`: the command-line side of training (progress bar, resume, Ctrl-C)."""
+"""`agilepe train`: the command-line side of training (progress bar, resume, Ctrl-C, SIGTERM)."""
 
 from __future__ import annotations
 
@@ -6,8 +6,11 @@ import argparse
 import sys
 import time
 
+from agilepe.cli_support import GracefulStop, check_out_dir, check_run_dir
 from agilepe.config import ConfigError
 from agilepe.rl.config_train import TrainConfig, load_config, presets
+
+DEFAULT_PRESET = "quick"
 
 
 def build_config(args: argparse.Namespace) -> TrainConfig:
@@ -19,112 +22,254 @@ def build_config(args: argparse.Namespace) -> TrainConfig:
         sets.append(f"seed={args.seed}")
     if args.frames is not None:
         sets.append(f"frames={args.frames}")
+    if getattr(args, "refine_frames", None) is not None:
+        if args.refine_frames == 0:
+            sets.append("refine.enabled=false")
+        else:
+            sets += ["refine.enabled=true", f"refine.frames={args.refine_frames}"]
+    preset = args.preset or DEFAULT_PRESET
     if args.opponent:
-        role = args.role or load_config(args.preset, args.config, sets).role
+        role = args.role or load_config(preset, args.config, sets).role
         if role == "both":
             raise ConfigError("--opponent names one opponent; with --role both use --set")
         field = "evader_opponent" if role == "pursuer" else "pursuer_opponent"
         sets.append(f"{field}={args.opponent}")
-    return load_config(args.preset, args.config, sets)
+    return load_config(preset, args.config, sets)
 
 
-def run_with_progress(run, quiet: bool = False) -> None:
-    """Train `run` to the end with a rich progress bar (frames, frames/s, ETA, in-FOV rate)."""
-    from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
+def frames_text(n: float) -> str:
+    """A frame count for people: 2 230 000 → "2.23 M", 51 200 → "51.2 k"."""
+    if n >= 1e6:
+        return f"{n / 1e6:.3g} M"
+    if n >= 1e3:
+        return f"{n / 1e3:.3g} k"
+    return f"{n:.0f}"
 
-    console = Console(stderr=True, quiet=quiet)
-    columns = (
+
+def budget_text(cfg: TrainConfig) -> str:
+    """What `--frames` means, said once at the start: the total budget per role and its parts."""
+    refine = cfg.refine.frames if cfg.refine.enabled else 0
+    parts = f"{cfg.frames:,} stage one (--frames)"
+    if refine:
+        parts += f" + {refine:,} refinement (--refine-frames)"
+    total = cfg.frames + refine
+    return f"budget per role: {parts} = {total:,} frames (stage one may end early at a plateau)"
+
+
+class Rate:
+    """Frames per second after compilation: counted from each learner's first iteration."""
+
+    def __init__(self, roles: int) -> None:
+        self.roles = roles
+        self.seen: set[str] = set()
+        self.t0: float | None = None
+        self.f0 = 0
+
+    def update(self, role: str, frames_done: int) -> float | None:
+        """The rate so far, or None while some learner has not finished its first iteration."""
+        now = time.perf_counter()
+        if self.t0 is None:
+            self.seen.add(role)
+            if len(self.seen) == self.roles:
+                self.t0, self.f0 = now, frames_done
+            return None
+        return (frames_done - self.f0) / max(now - self.t0, 1e-9)
+
+
+def progress_columns():
+    """Columns of the training bar; they fit in 80 columns (frames in k / M, short labels)."""
+    from rich.progress import BarColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    return (
         TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("frames"),
-        TextColumn("{task.fields[fps]:>7.0f} f/s"),
+        BarColumn(bar_width=16),
+        TextColumn("{task.fields[frames]}"),
+        TextColumn("{task.fields[fps]}"),
         TextColumn("in-FOV {task.fields[fov]}"),
         TimeElapsedColumn(),
+        TextColumn("ETA"),
         TimeRemainingColumn(),
     )
-    start = time.perf_counter()
-    first = run.frames_done()
-    with Progress(*columns, console=console, transient=False) as bar:
+
+
+def run_with_progress(run, quiet: bool = False, should_stop=None, console=None) -> None:
+    """Train `run` to the end with a progress bar (frames, frames/s, ETA, in-FOV rate)."""
+    from rich.console import Console
+    from rich.progress import Progress
+
+    console = console or Console(stderr=True, quiet=quiet)
+    total = run.total_frames()
+    rate = Rate(len(run.learners))
+    with Progress(*progress_columns(), console=console, transient=False) as bar:
         task = bar.add_task(
-            "compiling", total=run.total_frames(), completed=first, fps=0.0, fov="—"
+            "compiling",
+            total=total,
+            completed=run.frames_done(),
+            frames=f"{frames_text(run.frames_done())}/{frames_text(total)}",
+            fps="— f/s",
+            fov="—",
         )
 
         def tick(row: dict) -> None:
             ln = next(x for x in run.learners if f"{x.role}/stage" in row)
-            fov = row[f"{ln.role}/step_in_fov"]
-            elapsed = time.perf_counter() - start
+            done = run.frames_done()
+            fps = rate.update(ln.role, done)
             bar.update(
                 task,
-                completed=run.frames_done(),
-                description=f"{ln.role} stage {row[f'{ln.role}/stage']}",
-                fps=(run.frames_done() - first) / max(elapsed, 1e-9),
-                fov=f"{fov:.3f}",
+                completed=done,
+                description=f"{ln.role} s{row[f'{ln.role}/stage']}",
+                frames=f"{frames_text(done)}/{frames_text(total)}",
+                fps="— f/s" if fps is None else f"{frames_text(fps)} f/s",
+                fov=f"{row[f'{ln.role}/step_in_fov']:.3f}",
             )
 
-        run.train(on_iteration=tick)
+        run.train(on_iteration=tick, should_stop=should_stop)
+
+
+RESUME_FIXED = (
+    ("--out", "out"),
+    ("--preset", "preset"),
+    ("--config", "config"),
+    ("--set", "set"),
+    ("--role", "role"),
+    ("--seed", "seed"),
+    ("--opponent", "opponent"),
+    ("--refine-frames", "refine_frames"),
+)
+"""Options a resumed run cannot take: its stored config decides them."""
+
+
+def _resume(args: argparse.Namespace):
+    """The run `--resume` names, ready to continue; None (after saying so) if it finished."""
+    from agilepe.rl import checkpoint as C
+    from agilepe.rl.run import TrainRun
+
+    given = [flag for flag, name in RESUME_FIXED if getattr(args, name, None) is not None]
+    if given:
+        raise ConfigError(
+            f"--resume continues the run with its stored config ({args.resume}/config.yaml): "
+            f"{', '.join(given)} cannot change it. Drop {'it' if len(given) == 1 else 'them'} "
+            "(only --frames, the stage-one budget, may change on resume), or start a new run "
+            "with --out"
+        )
+    path = check_run_dir(args.resume, "--resume", "train")
+    latest = C.latest(path)
+    if latest is not None:  # a finished run is told so without building its trainers
+        _, meta = C.load(latest)
+        learners = meta.get("learners") or {}
+        if learners and all(m.get("stage") == 3 for m in learners.values()):
+            it = meta.get("iteration")
+            if args.frames is not None:
+                raise ConfigError(
+                    f"--frames {args.frames}: {path} finished at iteration {it}; "
+                    "its budget cannot change (start a new run)"
+                )
+            frames = ", ".join(f"{r} {m['frames']:,} frames" for r, m in learners.items())
+            print(
+                f"{path} finished at iteration {it} ({frames}); nothing to train. "
+                f"Evaluate it with `agilepe eval --{next(iter(learners))} {path}`",
+                file=sys.stderr,
+            )
+            return None
+    run = TrainRun.resume(path)
+    if args.frames is not None:
+        note = run.set_stage_one_frames(args.frames)
+        print(f"--frames {args.frames}: {note}", file=sys.stderr)
+    return run
+
+
+def _summary(run) -> None:
+    for ln in run.learners:
+        fov = ln.last.get(f"{ln.role}/step_in_fov")
+        tail = "" if fov is None else f", in-FOV (training, last iteration) {fov:.3f}"
+        print(f"{ln.role}: {ln.frames} frames{tail}" + (", converged" if ln.converged else ""))
+    print(f"checkpoints in {run.run_dir}/checkpoints (stage1, final); logs in {run.run_dir}")
 
 
 def cmd_train(args: argparse.Namespace) -> int:
     """Train a role (or both, alternating) against fixed opponents; resumable."""
-    from agilepe.rl.run import TrainRun
+    from agilepe.rl import checkpoint as C
+    from agilepe.rl.run import TrainRun, load_spec
 
     if args.resume:
-        if args.out or args.preset != "quick" or args.config or args.set:
-            raise ConfigError("--resume continues with the run's stored config: drop other options")
-        run = TrainRun.resume(args.resume)
+        run = _resume(args)
+        if run is None:  # finished
+            return 0
     else:
         if not args.out:
             raise ConfigError("--out runs/NAME is required (where logs and checkpoints go)")
-        run = TrainRun.create(build_config(args), args.out)
+        cfg = build_config(args)
+        if args.opponent:  # named as the user typed it, before anything is written
+            role = "evader" if cfg.role == "pursuer" else "pursuer"
+            load_spec(args.opponent, role, deterministic=False, flag="--opponent")
+        check_out_dir(args.out, "--out", "train")
+        run = TrainRun.create(cfg, args.out)
     cfg = run.cfg
     if not args.quiet:
         roles = ", ".join(f"{r} vs {cfg.opponent_for(r)}" for r in cfg.roles)
         print(
             f"training {roles} in {run.run_dir} ({cfg.ppo.num_envs} arenas × {cfg.ppo.num_steps} "
-            f"steps per iteration; from iteration {run.iteration})",
+            f"steps per iteration; from iteration {run.iteration})\n{budget_text(cfg)}",
             file=sys.stderr,
         )
     try:
-        run_with_progress(run, quiet=args.quiet)
+        with GracefulStop() as stop:
+            run_with_progress(run, quiet=args.quiet, should_stop=lambda: stop.requested)
     except KeyboardInterrupt:
-        path = run.save(f"iter_{run.iteration:08d}", keep=cfg.keep_checkpoints)
-        print(f"\ninterrupted: saved {path}; continue with --resume {run.run_dir}", file=sys.stderr)
-        return 130
-    for ln in run.learners:
-        m = ln.last
+        latest = C.latest(run.run_dir)
         print(
-            f"{ln.role}: {ln.frames} frames, in-FOV (training, last iteration) "
-            f"{m.get(f'{ln.role}/step_in_fov', float('nan')):.3f}"
-            + (", converged" if ln.converged else ""),
+            f"\ninterrupted without saving; the latest checkpoint is {latest or 'none'}: "
+            f"continue with `agilepe train --resume {run.run_dir}`",
+            file=sys.stderr,
         )
-    print(f"checkpoints in {run.run_dir}/checkpoints (stage1, final); logs in {run.run_dir}")
+        return 130
+    if stop.requested and not run.done:
+        print(
+            f"\n{stop.name}: saved {C.latest(run.run_dir)} (iteration {run.iteration}); "
+            f"continue with `agilepe train --resume {run.run_dir}`",
+            file=sys.stderr,
+        )
+        return stop.exit_code
+    _summary(run)
     return 0
 
 
 def add_commands(sub) -> None:
     """Register `train` on the `agilepe` sub-parser."""
-    p = sub.add_parser("train", help="train a pursuer or an evader against a fixed opponent")
+    from agilepe.rl.run import SPEC_HELP
+
+    p = sub.add_parser(
+        "train",
+        help="train a pursuer or an evader against a fixed opponent",
+        description="Train one role (or both, alternating) against fixed opponents. A run has "
+        "two stages per role: stage one (the curriculum; --frames) and the reward refinement "
+        "(--refine-frames); the total budget is printed at the start. Ctrl-C or SIGTERM "
+        "checkpoints and exits; --resume continues.",
+    )
     p.add_argument("--role", choices=("pursuer", "evader", "both"), help="learning role")
-    p.add_argument(
-        "--opponent", help="scripted:<name>[:omniscient] or a run directory (a frozen policy)"
-    )
-    p.add_argument(
-        "--preset", default="quick", choices=presets(), help="base config (default quick)"
-    )
+    p.add_argument("--opponent", help=f"the fixed opponent: {SPEC_HELP}")
+    p.add_argument("--preset", choices=presets(), help=f"base config (default {DEFAULT_PRESET})")
     p.add_argument("--config", help="YAML file applied on top of the preset")
-    p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a field")
-    p.add_argument("--frames", type=int, help="first-stage frames per role")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="FIELD=VALUE",
+        help="override a field, e.g. --set env.sim.actuator.thrust_delay=0.05 "
+        "(`agilepe config train` lists every field)",
+    )
+    p.add_argument(
+        "--frames",
+        type=int,
+        help="stage-one frames per role (the curriculum stage; sets `frames`); with --resume "
+        "it may change a run still in stage one",
+    )
+    p.add_argument(
+        "--refine-frames",
+        type=int,
+        help="refinement-stage frames per role (sets refine.frames; 0 turns the stage off)",
+    )
     p.add_argument("--seed", type=int, help="PRNG seed")
-    p.add_argument("--out", help="run directory to create, e.g. runs/NAME")
+    p.add_argument("--out", help="run directory to create (absent or empty), e.g. runs/NAME")
     p.add_argument("--resume", metavar="RUN", help="continue the run in this directory")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)

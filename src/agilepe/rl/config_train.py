@@ -9,7 +9,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from agilepe.config import ConfigError, Validated, bounded, choice, from_dict, nested, override
+from agilepe.config import (
+    SECTIONS,
+    ConfigError,
+    Validated,
+    bounded,
+    choice,
+    from_dict,
+    nested,
+    override,
+    read_yaml,
+    section_data,
+)
 from agilepe.env.config import EnvConfig
 from agilepe.env.roles import ROLES, Role
 from agilepe.policies.learned import LearnedPolicy
@@ -125,25 +136,26 @@ def presets() -> list[str]:
 def load_config(
     preset: str | None = None, file: str | None = None, sets: list[str] | None = None
 ) -> TrainConfig:
-    """Defaults, then the preset, then a YAML file, then `field=value` overrides; validated."""
-    import yaml
+    """Defaults, then the preset, then a YAML file, then `field=value` overrides; validated.
 
+    The file may be a train config or a league config (its `train` section is used); the
+    overrides' paths are relative to the train config or full tree paths (`train.…`).
+    """
     data: dict = {}
     if preset is not None:
         path = PRESETS_DIR / f"{preset}.yaml"
         if not path.exists():
             raise ConfigError(f"unknown preset {preset!r}: choose one of {', '.join(presets())}")
-        data = _merge(data, yaml.safe_load(path.read_text()) or {})
+        data = _merge(data, read_yaml(path))
     if file is not None:
+        extra = section_data(read_yaml(file), TrainConfig, SECTIONS["train"])
         try:
-            extra = yaml.safe_load(Path(file).read_text()) or {}
-        except FileNotFoundError:
-            raise ConfigError(f"config file not found: {file}") from None
-        except yaml.YAMLError as e:
-            raise ConfigError(f"{file}: not valid YAML: {e}") from None
+            from_dict(TrainConfig, _merge(data, extra))
+        except ConfigError as e:
+            raise ConfigError(f"{file}: {e}") from None
         data = _merge(data, extra)
     cfg = from_dict(TrainConfig, data)
-    return override(cfg, sets or [])
+    return override(cfg, sets or [], SECTIONS["train"])
 
 
 def _merge(base: dict, extra: dict) -> dict:

@@ -49,7 +49,8 @@ def metric_of(role: str, step_in_fov: float) -> float:
 
 
 def load_learned(run_dir: str | Path, role: str, deterministic: bool = True) -> tuple:
-    """(LearnedPolicy, params, TrainConfig) of `role` from a run's latest checkpoint."""
+    """(LearnedPolicy, params, TrainConfig) of `role` from a run's latest checkpoint (or from
+    the checkpoint file `run_dir` names)."""
     tree, meta = C.load(run_dir)
     cfg = config_of(meta, run_dir)
     if role not in tree:
@@ -58,6 +59,100 @@ def load_learned(run_dir: str | Path, role: str, deterministic: bool = True) -> 
     ts = tree[role]["train"]
     params = params_from_state(ts["actor_params"], ts["obs_stats"])
     return cfg.policy(role, deterministic, label=str(run_dir)), params, cfg
+
+
+SPEC_HELP = (
+    "scripted:<name>[:omniscient], a train run RUN (its latest checkpoint), RUN@CHECKPOINT "
+    "(e.g. RUN@stage1), a .ckpt file, a league LEAGUE (its newest member) or "
+    "LEAGUE@ROLE:MEMBER (e.g. runs/L@pursuer:iter3)"
+)
+"""What a policy named on the command line can be (eval, replay, train --opponent)."""
+
+
+def split_spec(spec: str) -> tuple[Path, str | None]:
+    """(path, selector) of `PATH[@SELECTOR]`; a path that exists as written is never split."""
+    if Path(spec).exists() or "@" not in spec:
+        return Path(spec), None
+    path, _, selector = spec.rpartition("@")
+    return Path(path), selector
+
+
+def _league_member(path: Path, role: str, selector: str | None, flag: str):
+    """(params, TrainConfig, member name) of a league's archived member of `role`."""
+    if C.latest(path) is None:
+        raise ConfigError(
+            f"{flag} {path}: the league has no archived members yet (its warm-up is still "
+            f"running); name the warm-up's policy instead: {path / 'warmup'}"
+        )
+    tree, meta = C.load(path)
+    if meta.get("kind") != "league" or "pools" not in meta:
+        raise C.CheckpointError(f"{path}: not an `agilepe league` checkpoint")
+    members = [m["name"] for m in meta["pools"][role]]
+    name = selector
+    if selector is not None and ":" in selector:
+        want, name = selector.split(":", 1)
+        if want != role:
+            raise ConfigError(
+                f"{flag} {path}@{selector}: names a {want}, but {flag} needs a {role}"
+            )
+    if name is None:
+        name = members[-1]
+    if name not in members:
+        raise ConfigError(
+            f"{flag} {path}@{selector}: no {role} member {name!r} in the league "
+            f"(its {role}s: {', '.join(members)})"
+        )
+    try:
+        cfg = from_dict(TrainConfig, meta["config"]["train"])
+    except (ConfigError, KeyError) as e:
+        raise C.CheckpointError(f"{path}: its stored config is not valid here: {e}") from None
+    raw = tree["pools"][role]
+    stacked = params_from_state(raw["actor"], raw["obs_stats"])
+    slot = members.index(name)
+    return jax.tree.map(lambda x: x[slot], stacked), cfg, name
+
+
+def load_spec(spec: str, role: str, deterministic: bool = True, flag: str | None = None):
+    """(policy, params, TrainConfig | None) of a command-line policy name (see `SPEC_HELP`).
+
+    Scripted policies have no params and no TrainConfig. Every failure is a ConfigError (or
+    CheckpointError) that names `flag` and what exists instead.
+    """
+    flag = flag or f"--{role}"
+    if spec.startswith("scripted:"):
+        policy = resolve(spec)
+        if policy.role != role:
+            raise ConfigError(
+                f"{flag} {spec}: is a scripted {policy.role}, but {flag} needs a {role}"
+            )
+        return policy, None, None
+    path, selector = split_spec(spec)
+    if not path.exists():
+        raise ConfigError(
+            f"{flag} {path}: no such directory (expected {SPEC_HELP}; "
+            "`agilepe list-opponents` lists the scripted ones)"
+        )
+    if path.is_file():
+        if path.suffix != ".ckpt" or selector is not None:
+            raise ConfigError(f"{flag} {spec}: a file, but not a checkpoint (.ckpt)")
+        policy, params, cfg = load_learned(path, role, deterministic)
+        return cfg.policy(role, deterministic, label=spec), params, cfg
+    if (path / "league.yaml").is_file():
+        params, cfg, name = _league_member(path, role, selector, flag)
+        label = f"{path}@{role}:{name}"
+        return cfg.policy(role, deterministic, label=label), params, cfg
+    if not (path / CONFIG_FILE).is_file() and C.latest(path) is None:
+        raise ConfigError(f"{flag} {path}: not a run directory (no {CONFIG_FILE}, no checkpoints)")
+    target: Path = path
+    if selector is not None:
+        target = C.checkpoint_dir(path) / f"{selector.removesuffix('.ckpt')}.ckpt"
+        if not target.is_file():
+            have = ", ".join(p.stem for p in C.list_checkpoints(path)) or "none"
+            raise ConfigError(f"{flag} {spec}: no checkpoint {selector!r} (the run has: {have})")
+    elif C.latest(path) is None:
+        raise ConfigError(f"{flag} {path}: the run has no checkpoint yet")
+    policy, params, cfg = load_learned(target, role, deterministic)
+    return cfg.policy(role, deterministic, label=spec), params, cfg
 
 
 def config_of(meta: dict, where: Any) -> TrainConfig:
@@ -70,18 +165,22 @@ def config_of(meta: dict, where: Any) -> TrainConfig:
         raise C.CheckpointError(f"{where}: its stored config is not valid here: {e}") from None
 
 
+def yaml_text(cfg: TrainConfig) -> str:
+    """The YAML text `dump_yaml` writes for a config."""
+    import yaml
+
+    return yaml.safe_dump(to_dict(cfg), sort_keys=False)
+
+
 def curriculum_end(cfg: TrainConfig) -> dict[str, float]:
     """Curriculum values once it has finished (progress 1): what stage two and the league use."""
     return Curriculum(cfg.curriculum, cfg.env.fov_half_angle).values_at(1.0)
 
 
 def make_opponent(spec: str, role: str) -> tuple[Policy, Any]:
-    """(policy, params) for an opponent spec: scripted:<name> or a run directory."""
-    if spec.startswith("scripted:"):
-        return resolve(spec), None
-    if not Path(spec).is_dir():
-        raise ConfigError(f"opponent {spec!r} is neither scripted:<name> nor a run directory")
-    policy, params, _ = load_learned(spec, role, deterministic=False)
+    """(policy, params) for an opponent spec (`SPEC_HELP`), acting stochastically."""
+    field = "evader_opponent" if role == "evader" else "pursuer_opponent"
+    policy, params, _ = load_spec(spec, role, deterministic=False, flag=field)
     return policy, params
 
 
@@ -124,6 +223,8 @@ class TrainRun:
         self.run_dir = run_dir
         self.learners = learners
         self.iteration = iteration
+        self._saved: tuple[int, Path] | None = None
+        """(iteration, path) of the newest checkpoint this object wrote."""
 
     # ----- construction --------------------------------------------------------------------
 
@@ -155,9 +256,10 @@ class TrainRun:
                 f"{run_dir} already holds a run: continue it with --resume {run_dir}, "
                 "or choose another --out"
             )
+        learners = cls._learners(cfg)  # loads the opponents: a bad one fails before any write
         run_dir.mkdir(parents=True, exist_ok=True)
         dump_yaml(cfg, run_dir / CONFIG_FILE)
-        return cls(cfg, run_dir, cls._learners(cfg), 0)
+        return cls(cfg, run_dir, learners, 0)
 
     @classmethod
     def resume(cls, run_dir: str | Path) -> TrainRun:
@@ -183,7 +285,9 @@ class TrainRun:
                 cfg.curriculum, cfg.env.fov_half_angle, m["curriculum"]
             )
             ln.plateau = Plateau.from_state_dict(m["plateau"])
-        return cls(cfg, run_dir, learners, int(meta["iteration"]))
+        run = cls(cfg, run_dir, learners, int(meta["iteration"]))
+        run._saved = (run.iteration, path)
+        return run
 
     # ----- the loop ----------------------------------------------------------------------------
 
@@ -262,16 +366,29 @@ class TrainRun:
             "learners": {ln.role: ln.meta() for ln in self.learners},
         }
         tree = {ln.role: ln.carry for ln in self.learners}
-        return C.save(self.run_dir, name, tree, meta, keep=keep)
+        path = C.save(self.run_dir, name, tree, meta, keep=keep)
+        self._saved = (self.iteration, path)
+        return path
 
     def train(
-        self, max_iterations: int | None = None, on_iteration: Callable[[dict], None] | None = None
+        self,
+        max_iterations: int | None = None,
+        on_iteration: Callable[[dict], None] | None = None,
+        should_stop: Callable[[], bool] | None = None,
     ) -> None:
-        """Iterate until done (or for `max_iterations` more iterations); logs and checkpoints."""
+        """Iterate until done (or for `max_iterations` more iterations); logs and checkpoints.
+
+        `should_stop` is polled after each round of iterations (one per learning role, with
+        their checkpoints written); when it returns true the run checkpoints at once and
+        returns, so a stop request (Ctrl-C, SIGTERM) loses nothing and resumes bit for bit.
+        """
         cfg = self.cfg
         done_here = 0
         with RunLogger(self.run_dir, self.iteration, cfg.tensorboard) as log:
             while not self.done and (max_iterations is None or done_here < max_iterations):
+                if should_stop is not None and should_stop():
+                    self.checkpoint_now()
+                    break
                 phase = self.phase
                 for ln in self.learners:
                     if ln.stage != phase:
@@ -288,6 +405,53 @@ class TrainRun:
                 if self.done:
                     self.save("final")
             log.flush()
+
+    def checkpoint_now(self) -> Path:
+        """A periodic checkpoint of the current iteration, unless `latest` already holds it."""
+        if self._saved is not None and self._saved[0] == self.iteration:
+            return self._saved[1]
+        return self.save(f"iter_{self.iteration:08d}", keep=self.cfg.keep_checkpoints)
+
+    def set_stage_one_frames(self, frames: int) -> str:
+        """Change the stage-one budget of a resumed run where that is safe; returns a note.
+
+        Safe means: every role is still in stage one and has trained at most `frames`, and
+        the learning rate is constant (a decaying schedule's horizon is fixed at the start).
+        The new budget is written to config.yaml and into a checkpoint of the current
+        iteration, so a later plain `--resume` keeps it.
+        """
+        old = self.cfg.frames
+        if frames == old:
+            return f"stage-one budget unchanged ({old} frames per role)"
+        if self.done:
+            raise ConfigError(
+                f"--frames {frames}: the run finished at iteration {self.iteration}; "
+                "its budget cannot change (start a new run)"
+            )
+        if any(ln.stage > 1 for ln in self.learners):
+            raise ConfigError(
+                f"--frames {frames}: stage one already ended (at {old} frames per role); "
+                "the budget of a finished stage cannot change"
+            )
+        spent = max(ln.stage_frames for ln in self.learners)
+        if frames < spent:
+            raise ConfigError(
+                f"--frames {frames}: the run has already trained {spent} frames of stage one; "
+                f"--frames must be at least that (or drop it to keep {old})"
+            )
+        if self.cfg.ppo.lr_schedule != "constant":
+            raise ConfigError(
+                f"--frames {frames}: ppo.lr_schedule = {self.cfg.ppo.lr_schedule} decays the "
+                f"learning rate over the stored budget ({old} frames); it cannot change on "
+                "--resume (start a new run)"
+            )
+        from dataclasses import replace
+
+        self.cfg = replace(self.cfg, frames=frames)
+        C.atomic_write(self.run_dir / CONFIG_FILE, yaml_text(self.cfg).encode())
+        if C.latest(self.run_dir) is not None:
+            self.save(f"iter_{self.iteration:08d}", keep=self.cfg.keep_checkpoints)
+        return f"stage-one budget changed from {old} to {frames} frames per role"
 
     def total_frames(self) -> int:
         """Frames of every stage of every role, if no role converges early."""
