@@ -120,9 +120,17 @@ def add_command(sub) -> None:
     """Register `demo` on the `agilepe` sub-parser."""
     p = sub.add_parser("demo", help="a short PFSP league (quick preset): report, payoff heatmap")
     p.add_argument("--out", default="runs/demo", help="run directory (default runs/demo)")
-    p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a league field")
-    p.add_argument("--episodes", type=int, default=32, help="cross-evaluation episodes per pair")
-    p.add_argument("--seed", type=int, default=0, help="PRNG seed")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="FIELD=VALUE",
+        help="override a league field (full tree paths, e.g. train.frames=2000000; "
+        "`agilepe config league`)",
+    )
+    p.add_argument(
+        "--episodes", type=int, default=32, help="cross-evaluation episodes per pair (default 32)"
+    )
+    p.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the cross-evaluation as JSON")
     p.set_defaults(func=cmd_demo)
