@@ -469,5 +469,5 @@ def test_ctrl_c_during_compilation_is_a_message(tmp_path):
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     err = err.decode()
-    assert proc.returncode == 130 and "interrupted" in err
+    assert proc.returncode == 130 and "interrupted" in err, (proc.returncode, err)
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err

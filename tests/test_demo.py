@@ -51,5 +51,5 @@ def test_demo_refuses_a_directory_that_holds_something_else(tmp_path, capsys):
 
 def test_demo_checks_episodes_before_training(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path / "d"), "--episodes", "0"]) == 2
-    assert "--episodes = 0: must be at least 1" in capsys.readouterr().err
+    assert "--episodes = 0: must be in [1, 65536]" in capsys.readouterr().err
     assert not (tmp_path / "d").exists()

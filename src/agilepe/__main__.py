@@ -5,6 +5,7 @@ import sys
 try:
     from agilepe.cli import main
 except KeyboardInterrupt:  # Ctrl-C while the first modules load
+    print("\ninterrupted", file=sys.stderr)
     sys.exit(130)
 
 sys.exit(main())

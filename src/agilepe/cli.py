@@ -7,11 +7,14 @@ import dataclasses
 import json
 import math
 import os
+import signal
 import sys
+import threading
 
 import yaml
 
 from agilepe import __version__
+from agilepe.cli_support import seed as seed_type
 from agilepe.config import (
     SECTIONS,
     ConfigError,
@@ -228,7 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=3.0,
         help=f"flight time in seconds, in [{lo:g}, {hi:g}] (default 3)",
     )
-    p.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
+    p.add_argument("--seed", type=seed_type, default=0, help="PRNG seed (default 0)")
     p.add_argument("--randomize", action="store_true", help="domain randomization on")
     p.add_argument("--json", action="store_true", help="print the measurements as JSON")
     p.set_defaults(func=cmd_fly)
@@ -279,10 +282,49 @@ def _quiet_stdout() -> None:
         pass
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM outside a training loop: stop like Ctrl-C (a message, exit 143)."""
+
+
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_received: list[int] = []
+"""Stop signals this process received (a half-done import may fail in odd ways after one)."""
+
+
+def _on_signal(signum, frame) -> None:
+    _received.append(signum)
+    raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
+
+
+def _parser_without_signals() -> argparse.ArgumentParser:
+    """Build the parser (it imports JAX and the commands) with Ctrl-C and SIGTERM held back,
+    so that a signal lands after the imports, never inside one."""
+    mask = getattr(signal, "pthread_sigmask", None)
+    if mask is None or threading.current_thread() is not threading.main_thread():
+        return build_parser()
+    mask(signal.SIG_BLOCK, _STOP_SIGNALS)
+    try:
+        return build_parser()
+    finally:
+        mask(signal.SIG_UNBLOCK, _STOP_SIGNALS)  # a held-back signal is delivered here
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `agilepe` console command: every expected failure is a message."""
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        previous = {s: signal.signal(s, _on_signal) for s in _STOP_SIGNALS}
+    _received.clear()
     try:
-        args = build_parser().parse_args(argv)
+        return _main(argv)
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def _main(argv: list[str] | None) -> int:
+    try:
+        args = _parser_without_signals().parse_args(argv)
         if not args.no_compile_cache:
             from agilepe.cli_support import enable_compilation_cache
 
@@ -293,10 +335,15 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # output piped into `head` and the like
         _quiet_stdout()
         return 0
-    except KeyboardInterrupt:
-        print("\ninterrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        term = isinstance(e, Terminated)
+        print(f"\ninterrupted{' (SIGTERM)' if term else ''}", file=sys.stderr)
+        return 143 if term else 130
     except Exception as e:
+        if _received:  # a signal cut an import or a computation short; it caused this
+            term = _received[0] == signal.SIGTERM
+            print(f"\ninterrupted{' (SIGTERM)' if term else ''}", file=sys.stderr)
+            return 143 if term else 130
         from agilepe.rl.checkpoint import CheckpointError
 
         if isinstance(e, ConfigError | CheckpointError):

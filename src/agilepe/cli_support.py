@@ -108,15 +108,13 @@ def check_run_dir(path: str | os.PathLike, flag: str, kind: str) -> Path:
         what = "train run (no config.yaml)" if kind == "train" else "league (no league.yaml)"
         raise ConfigError(f"{flag} {path}: not a {what}")
     if found != kind:
-        if found == "league":
+        if flag == "--resume":
+            command = "league" if found == "league" else "train"
             raise ConfigError(
-                f"{flag} {path}: this is a league run: continue it with "
-                f"`agilepe league --resume {path}`"
+                f"{flag} {path}: this is a {'league' if found == 'league' else 'train'} run: "
+                f"continue it with `agilepe {command} --resume {path}`"
             )
-        raise ConfigError(
-            f"{flag} {path}: this is an `agilepe train` run, not a league: continue it with "
-            f"`agilepe train --resume {path}`"
-        )
+        raise ConfigError(f"{flag} {path}: this is an `agilepe {found}` run, not a {kind} run")
     return path
 
 
@@ -145,6 +143,22 @@ def refuse_existing(paths: list[Path], flag: str, force: bool) -> None:
             f"{flag}: would overwrite {', '.join(found)}; pass --force to replace them, "
             f"or choose another {flag}"
         )
+
+
+SEED_MAX = 2**31 - 1
+
+
+def seed(text: str) -> int:
+    """argparse type of --seed: an integer in [0, 2**31 - 1]."""
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if not 0 <= value <= SEED_MAX:
+        raise argparse.ArgumentTypeError(f"{value} is out of range: must be in [0, {SEED_MAX}]")
+    return value
 
 
 class GracefulStop:

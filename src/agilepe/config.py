@@ -52,7 +52,7 @@ def nested(cls: type) -> Any:
 
 def _number(x: float) -> str:
     """A range limit as written: 1048576 and 0.5 as they are, 10**13 as 1e+13."""
-    if float(x).is_integer() and abs(x) < 1e7:
+    if float(x).is_integer() and abs(x) < 1e12:
         return str(int(x))
     return f"{x:g}"
 

@@ -20,6 +20,7 @@ import jax
 import numpy as np
 
 from agilepe.cli_support import GracefulStop, check_out_dir, check_writable
+from agilepe.cli_support import seed as seed_type
 from agilepe.config import ConfigError
 
 DEMO_SETS = [
@@ -39,12 +40,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from agilepe.eval.commands import write_replay
     from agilepe.eval.crosseval import write_outputs
     from agilepe.eval.match import play
-    from agilepe.league.commands import crosseval_league, load_league_config, run_league
+    from agilepe.league.commands import (
+        MAX_EPISODES,
+        crosseval_league,
+        load_league_config,
+        run_league,
+    )
     from agilepe.league.report import payoff_markdown, report_markdown
     from agilepe.league.run import CONFIG_FILE, LeagueRun
 
-    if args.episodes < 1:  # checked before the training it would otherwise follow
-        raise ConfigError(f"--episodes = {args.episodes}: must be at least 1")
+    if not 1 <= args.episodes <= MAX_EPISODES:  # checked before the training it would follow
+        raise ConfigError(f"--episodes = {args.episodes}: must be in [1, {MAX_EPISODES}]")
     out = Path(args.out)
     if out.is_dir() and (out / CONFIG_FILE).exists():
         if args.set:
@@ -130,7 +136,7 @@ def add_command(sub) -> None:
     p.add_argument(
         "--episodes", type=int, default=32, help="cross-evaluation episodes per pair (default 32)"
     )
-    p.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
+    p.add_argument("--seed", type=seed_type, default=0, help="PRNG seed (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the cross-evaluation as JSON")
     p.set_defaults(func=cmd_demo)

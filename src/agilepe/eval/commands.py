@@ -10,6 +10,7 @@ import jax
 import numpy as np
 
 from agilepe.cli_support import check_out_file
+from agilepe.cli_support import seed as seed_type
 from agilepe.config import SECTIONS, ConfigError, load_yaml, override
 from agilepe.env import EnvConfig, PursuitEvasion
 from agilepe.policies.scripted import REGISTRY, names
@@ -225,7 +226,10 @@ def add_commands(sub) -> None:
         )
         p.add_argument("--episodes", type=int, help=episodes)
         p.add_argument(
-            "--seed", type=int, default=0, help="PRNG seed of the initial conditions (default 0)"
+            "--seed",
+            type=seed_type,
+            default=0,
+            help="PRNG seed of the initial conditions (default 0)",
         )
         p.add_argument(
             "--randomize", action="store_true", help="domain randomization on (default nominal)"

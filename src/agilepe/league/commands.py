@@ -17,9 +17,12 @@ from agilepe.cli_support import (
     check_writable,
     refuse_existing,
 )
+from agilepe.cli_support import seed as seed_type
 from agilepe.config import ConfigError, from_dict, override
 from agilepe.rl.config_train import PRESETS_DIR, _merge, presets
 
+MAX_EPISODES = 65_536
+"""Most episodes per pair (every pair's arenas are in memory at once)."""
 PAYOFF_FILES = ("payoff.json", "payoff.csv", "payoff.png")
 """What `crosseval` writes (`eval.crosseval.write_outputs`)."""
 
@@ -77,8 +80,9 @@ def cmd_league(args: argparse.Namespace) -> int:
         cfg = load_league_config(args.preset or "quick", args.regime, args.set)
         check_out_dir(args.out, "--out", "league")
         run = LeagueRun.create(cfg, args.out)
+    stop = GracefulStop()
     try:
-        with GracefulStop() as stop:
+        with stop:
             run_league(run, quiet=args.quiet, should_stop=lambda: stop.requested)
     except KeyboardInterrupt:
         latest = C.latest(run.run_dir) or C.latest(run.run_dir / "warmup")
@@ -87,7 +91,7 @@ def cmd_league(args: argparse.Namespace) -> int:
             f"continue with `agilepe league --resume {run.run_dir}`",
             file=sys.stderr,
         )
-        return 130
+        return stop.exit_code
     if stop.requested and not run.done:
         latest = C.latest(run.run_dir) if run.sides else C.latest(run.run_dir / "warmup")
         print(
@@ -160,8 +164,8 @@ def crosseval_league(run_dir, episodes: int, seed: int = 0, randomization: float
     from agilepe.eval.crosseval import payoff_matrix
     from agilepe.league.run import load_pools
 
-    if episodes < 1:
-        raise ConfigError(f"--episodes = {episodes}: must be at least 1")
+    if not 1 <= episodes <= MAX_EPISODES:
+        raise ConfigError(f"--episodes = {episodes}: must be in [1, {MAX_EPISODES}]")
     cfg, pools = load_pools(run_dir)
     env = PursuitEvasion(cfg.train.env)
     result = payoff_matrix(
@@ -181,8 +185,8 @@ def cmd_crosseval(args: argparse.Namespace) -> int:
     from agilepe.eval.crosseval import write_outputs
 
     check_run_dir(args.run, "crosseval", "league")
-    if args.episodes < 1:
-        raise ConfigError(f"--episodes = {args.episodes}: must be at least 1")
+    if not 1 <= args.episodes <= MAX_EPISODES:
+        raise ConfigError(f"--episodes = {args.episodes}: must be in [1, {MAX_EPISODES}]")
     out = Path(args.out or args.run)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out}: is a file, not a folder")
@@ -260,7 +264,7 @@ def add_commands(sub) -> None:
     p.add_argument("run", help="league run directory")
     p.add_argument("--episodes", type=int, default=64, help="episodes per pair (default 64)")
     p.add_argument(
-        "--seed", type=int, default=0, help="PRNG seed of the initial conditions (default 0)"
+        "--seed", type=seed_type, default=0, help="PRNG seed of the initial conditions (default 0)"
     )
     p.add_argument("--randomize", action="store_true", help="domain randomization on")
     p.add_argument("--out", help="output directory (default: the run directory)")

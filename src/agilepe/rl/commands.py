@@ -7,6 +7,7 @@ import sys
 import time
 
 from agilepe.cli_support import GracefulStop, check_out_dir, check_run_dir
+from agilepe.cli_support import seed as seed_type
 from agilepe.config import ConfigError
 from agilepe.rl.config_train import TrainConfig, load_config, presets
 
@@ -212,8 +213,9 @@ def cmd_train(args: argparse.Namespace) -> int:
             f"steps per iteration; from iteration {run.iteration})\n{budget_text(cfg)}",
             file=sys.stderr,
         )
+    stop = GracefulStop()
     try:
-        with GracefulStop() as stop:
+        with stop:
             run_with_progress(run, quiet=args.quiet, should_stop=lambda: stop.requested)
     except KeyboardInterrupt:
         latest = C.latest(run.run_dir)
@@ -222,7 +224,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             f"continue with `agilepe train --resume {run.run_dir}`",
             file=sys.stderr,
         )
-        return 130
+        return stop.exit_code
     if stop.requested and not run.done:
         print(
             f"\n{stop.name}: saved {C.latest(run.run_dir)} (iteration {run.iteration}); "
@@ -268,7 +270,7 @@ def add_commands(sub) -> None:
         type=int,
         help="refinement-stage frames per role (sets refine.frames; 0 turns the stage off)",
     )
-    p.add_argument("--seed", type=int, help="PRNG seed")
+    p.add_argument("--seed", type=seed_type, help="PRNG seed")
     p.add_argument("--out", help="run directory to create (absent or empty), e.g. runs/NAME")
     p.add_argument("--resume", metavar="RUN", help="continue the run in this directory")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
