@@ -471,3 +471,38 @@ def test_ctrl_c_during_compilation_is_a_message(tmp_path):
     err = err.decode()
     assert proc.returncode == 130 and "interrupted" in err, (proc.returncode, err)
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+
+
+LEAGUE_TINY = [
+    "train.ppo.num_envs=32",
+    "train.ppo.num_steps=16",
+    "train.ppo.minibatches=2",
+    "train.net.actor_hidden=[16]",
+    "train.net.critic_hidden=[16]",
+    "train.frames=2560",
+    "train.curriculum.anneal_frames=256",
+    "round_frames=2560",
+    "rounds=2",
+    "eval_episodes=2",
+    "checkpoint_every=50",
+    "train.checkpoint_every=50",
+    "train.tensorboard=false",
+    "regime=fsp",
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("where", ["warmup", "rounds"])
+def test_sigterm_checkpoints_a_league_which_then_resumes(tmp_path, capsys, where):
+    d = tmp_path / "L"
+    watched = d / "warmup" if where == "warmup" else d
+    _signal_after_new_iteration(watched, 1, signal.SIGTERM)
+    argv = ["league", "--quiet", "--out", str(d), *[a for s in LEAGUE_TINY for a in ("--set", s)]]
+    code, err = run_main(argv, capsys)
+    assert code == 143 and "SIGTERM: saved" in err, err
+    _, meta = C.load(watched)
+    assert meta["iteration"] == read_metrics(watched)[-1]["step"]  # nothing lost
+    code, err = run_main(["league", "--quiet", "--resume", str(d)], capsys)
+    assert code == 0, err
+    _, meta = C.load(d)
+    assert meta["round"] == 2

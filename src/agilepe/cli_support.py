@@ -232,9 +232,10 @@ def cache_dir() -> Path | None:
 def enable_compilation_cache() -> Path | None:
     """Point JAX's persistent compilation cache at `cache_dir()`; None if off or unusable.
 
-    Programs that took at least half a second to compile are stored, so the second start of a
-    command loads them instead of compiling again. A cache folder that cannot be created or
-    written turns the cache off silently: it only ever saves time.
+    Every compiled program is stored, so the second start of a command loads them instead of
+    compiling again (a few MB per command; delete the folder to reclaim it: JAX's size limit,
+    `jax_compilation_cache_max_size`, turned the cache off here). A cache folder that cannot
+    be created or written turns the cache off silently: it only ever saves time.
     """
     path = cache_dir()
     if path is None:
@@ -248,6 +249,9 @@ def enable_compilation_cache() -> Path | None:
     import jax
 
     jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    # Every program, however quick to compile: a start compiles hundreds of small ones (the
+    # networks' initialization, eager array ops), which together took most of a tiny
+    # `train`'s start (measured: 20 s with only programs over 0.5 s cached, 6.5 s with all).
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return path
