@@ -345,3 +345,26 @@ def test_yaml_output_round_trips(capsys, tmp_path):
     f.write_text(out)
     assert load_config(None, str(f)) == load_config("quick")
     assert yaml.safe_load(out)["frames"] == 8_000_000
+
+
+def test_league_progress_bar_shows_its_total_in_80_columns():
+    from agilepe.league import commands as league_commands
+
+    cfg = load_league_config("quick")
+
+    class FakeLeague:
+        run_dir, round, sides, done = "runs/L", 0, {}, False
+
+        def __init__(self):
+            self.cfg = cfg
+
+        def train(self, on_iteration, should_stop):
+            on_iteration({"pursuer/frames": 1_000_000, "pursuer/step_in_fov": 0.5})
+
+    buf = io.StringIO()
+    console = Console(file=buf, width=80, color_system=None)
+    league_commands.run_league(FakeLeague(), console=console)
+    last = [x for x in buf.getvalue().splitlines() if x.strip()][-1]
+    total = 2 * (cfg.train.frames + cfg.rounds * cfg.round_frames)
+    assert f"1 M/{train_commands.frames_text(total)} frames" in last, last
+    assert "ETA" in last and len(last) <= 80

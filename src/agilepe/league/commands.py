@@ -19,6 +19,7 @@ from agilepe.cli_support import (
 )
 from agilepe.cli_support import seed as seed_type
 from agilepe.config import ConfigError, from_dict, override
+from agilepe.rl.commands import frames_text
 from agilepe.rl.config_train import PRESETS_DIR, _merge, presets
 
 MAX_EPISODES = 65_536
@@ -103,7 +104,7 @@ def cmd_league(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_league(run, quiet: bool = False, should_stop=None) -> None:
+def run_league(run, quiet: bool = False, should_stop=None, console=None) -> None:
     """Train a league to its end under a progress bar (phase, iteration, training in-FOV)."""
     from rich.console import Console
     from rich.progress import (
@@ -120,10 +121,10 @@ def run_league(run, quiet: bool = False, should_stop=None) -> None:
         f"{cfg.round_frames / 1e6:g} M frames per role",
         file=sys.stderr,
     )
-    console = Console(stderr=True, quiet=quiet)
-    cols = (
+    console = console or Console(stderr=True, quiet=quiet)
+    cols = (  # fits 80 columns, the total included
         TextColumn("[bold]{task.description}"),
-        BarColumn(),
+        BarColumn(bar_width=16),
         TextColumn("{task.fields[frames]} frames  in-FOV {task.fields[fov]}"),
         TimeElapsedColumn(),
         TextColumn("ETA"),
@@ -133,7 +134,7 @@ def run_league(run, quiet: bool = False, should_stop=None) -> None:
     total = 2 * (cfg.train.frames + cfg.rounds * cfg.round_frames)
     frames: dict[str, dict[str, int]] = {"warm-up": {}, "league": {}}
     with Progress(*cols, console=console) as bar:
-        task = bar.add_task("warm-up", total=total, frames="0", fov="—")
+        task = bar.add_task("warm-up", total=total, frames=f"0/{frames_text(total)}", fov="—")
 
         def tick(row: dict) -> None:
             league = bool(run.sides)
@@ -148,7 +149,7 @@ def run_league(run, quiet: bool = False, should_stop=None) -> None:
                 task,
                 completed=min(done, total),
                 description=phase,
-                frames=f"{done / 1e6:.1f} M",
+                frames=f"{frames_text(min(done, total))}/{frames_text(total)}",
                 fov=f"{fov:.3f}",
             )
 
