@@ -368,3 +368,10 @@ def test_league_progress_bar_shows_its_total_in_80_columns():
     total = 2 * (cfg.train.frames + cfg.rounds * cfg.round_frames)
     assert f"1 M/{train_commands.frames_text(total)} frames" in last, last
     assert "ETA" in last and len(last) <= 80
+
+
+def test_a_train_field_given_to_the_league_without_its_prefix_is_pointed_at(capsys):
+    code, _, err = run_main(["config", "league", "--set", "ppo.num_envs=64"], capsys)
+    assert code == 2 and "--set train.ppo.num_envs=64" in err
+    code, _, err = run_main(["config", "league", "--set", "nope=1"], capsys)
+    assert code == 2 and "unknown field nope;" in err

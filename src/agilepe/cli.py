@@ -108,7 +108,7 @@ def _tree_classes() -> dict[str, type]:
 
 SECTION_USERS = {
     "league": "agilepe league, agilepe demo",
-    "train": "agilepe train (and a run's config.yaml)",
+    "train": "agilepe train; a run's config.yaml",
     "env": "agilepe eval, agilepe replay",
     "sim": "agilepe fly",
 }
@@ -142,19 +142,20 @@ def _detect(data: dict) -> str:
     return "league"
 
 
-def _section_config(name: str, preset: str | None):
-    """The values a command of section `name` starts from: its preset, else the defaults."""
+def _section_config(name: str, preset: str | None, sets: list[str]):
+    """The values a command of section `name` starts from (its preset, else the defaults),
+    with `sets` applied as that command applies them."""
     if name == "train":
         from agilepe.rl.config_train import load_config
 
-        return load_config(preset or "quick")
+        return load_config(preset or "quick", None, sets)
     if name == "league":
         from agilepe.league.commands import load_league_config
 
-        return load_league_config(preset or "quick")
+        return load_league_config(preset or "quick", None, sets)
     if preset:
         raise ConfigError(f"--preset applies to train and league configs, not to {name}")
-    return _tree_classes()[name]()
+    return override(_tree_classes()[name](), sets, SECTIONS[name])
 
 
 def cmd_config(args: argparse.Namespace) -> int:
@@ -167,7 +168,10 @@ def cmd_config(args: argparse.Namespace) -> int:
         names = [what] if what else ["league"]
         for name in names:
             section = SECTIONS[name]
-            cfg = override(_section_config(name, args.preset), args.set or [], section)
+            if what is None:  # the whole tree: the dataclass defaults, no preset
+                cfg = _tree_classes()["league"]()
+            else:
+                cfg = _section_config(name, args.preset, args.set or [])
             if args.yaml:
                 print(yaml.safe_dump(to_dict(cfg), sort_keys=False), end="")
                 continue

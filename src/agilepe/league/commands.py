@@ -39,7 +39,23 @@ def load_league_config(preset: str, regime: str | None = None, sets: list[str] |
     data = _merge({"train": train}, league)
     if regime is not None:
         data["regime"] = regime
-    return override(from_dict(SelfPlayConfig, data), sets or [])
+    cfg = from_dict(SelfPlayConfig, data)
+    for item in sets or []:  # a train field given without its `train.` prefix: say where it is
+        key = item.split("=", 1)[0].strip()
+        try:
+            override(cfg, [item])
+        except ConfigError as e:
+            if not str(e).startswith("unknown field"):
+                raise
+            try:
+                override(cfg, [f"train.{item}"])
+            except ConfigError:
+                raise e from None
+            raise ConfigError(
+                f"unknown field {key}: a league's training fields are under train., "
+                f"e.g. --set train.{item}"
+            ) from None
+    return override(cfg, sets or [])
 
 
 def cmd_league(args: argparse.Namespace) -> int:
