@@ -2,6 +2,10 @@
 
 import sys
 
-from agilepe.cli import main
+try:
+    from agilepe.cli import main
+except KeyboardInterrupt:  # Ctrl-C while the first modules load
+    print("\ninterrupted", file=sys.stderr)
+    sys.exit(130)
 
 sys.exit(main())

@@ -19,6 +19,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from agilepe.cli_support import GracefulStop, check_out_dir, check_writable
+from agilepe.cli_support import seed as seed_type
 from agilepe.config import ConfigError
 
 DEMO_SETS = [
@@ -38,27 +40,43 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from agilepe.eval.commands import write_replay
     from agilepe.eval.crosseval import write_outputs
     from agilepe.eval.match import play
-    from agilepe.league.commands import crosseval_league, load_league_config, run_league
+    from agilepe.league.commands import (
+        MAX_EPISODES,
+        crosseval_league,
+        load_league_config,
+        run_league,
+    )
     from agilepe.league.report import payoff_markdown, report_markdown
     from agilepe.league.run import CONFIG_FILE, LeagueRun
 
-    if args.episodes < 1:  # checked before the training it would otherwise follow
-        raise ConfigError(f"--episodes = {args.episodes}: must be at least 1")
+    if not 1 <= args.episodes <= MAX_EPISODES:  # checked before the training it would follow
+        raise ConfigError(f"--episodes = {args.episodes}: must be in [1, {MAX_EPISODES}]")
     out = Path(args.out)
-    if (out / CONFIG_FILE).exists():
+    if out.is_dir() and (out / CONFIG_FILE).exists():
+        if args.set:
+            raise ConfigError(
+                f"--set: {out} already holds a league, which continues with its stored config; "
+                "drop --set or choose another --out"
+            )
+        check_writable(out, "--out")
         run = LeagueRun.resume(out)
         state = "finished; re-evaluating" if run.done else "continuing"
         print(f"{out} already holds a league ({state})", file=sys.stderr)
-    elif out.exists() and any(out.iterdir()):
-        raise ConfigError(
-            f"{out} is not empty and holds no league (an older demo's run?): "
-            "move it away or pick another --out"
-        )
     else:
         sets = [*DEMO_SETS, f"train.seed={args.seed}", *(args.set or [])]
-        run = LeagueRun.create(load_league_config("quick", None, sets), out)
+        cfg = load_league_config("quick", None, sets)
+        check_out_dir(out, "--out", "league")
+        run = LeagueRun.create(cfg, out)
     if not run.done:
-        run_league(run, quiet=args.quiet)
+        with GracefulStop() as stop:
+            run_league(run, quiet=args.quiet, should_stop=lambda: stop.requested)
+        if stop.requested and not run.done:
+            print(
+                f"{stop.name}: the league is checkpointed; run the same command again to "
+                "continue it",
+                file=sys.stderr,
+            )
+            return stop.exit_code
     report = report_markdown(out)
     print(f"cross-evaluating over {args.episodes} episodes per pair…", file=sys.stderr)
     cfg, env, pools, cross = crosseval_league(out, args.episodes, args.seed)
@@ -108,9 +126,17 @@ def add_command(sub) -> None:
     """Register `demo` on the `agilepe` sub-parser."""
     p = sub.add_parser("demo", help="a short PFSP league (quick preset): report, payoff heatmap")
     p.add_argument("--out", default="runs/demo", help="run directory (default runs/demo)")
-    p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a league field")
-    p.add_argument("--episodes", type=int, default=32, help="cross-evaluation episodes per pair")
-    p.add_argument("--seed", type=int, default=0, help="PRNG seed")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="FIELD=VALUE",
+        help="override a league field (full tree paths, e.g. train.frames=2000000; "
+        "`agilepe config league`)",
+    )
+    p.add_argument(
+        "--episodes", type=int, default=32, help="cross-evaluation episodes per pair (default 32)"
+    )
+    p.add_argument("--seed", type=seed_type, default=0, help="PRNG seed (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the cross-evaluation as JSON")
     p.set_defaults(func=cmd_demo)
