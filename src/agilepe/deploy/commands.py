@@ -249,7 +249,14 @@ def add_commands(sub) -> None:
     p.add_argument("--udp", default="127.0.0.1:14540", help="where to send MAVLink (HOST:PORT)")
     p.add_argument("--mocap", action="append", metavar="HOST:PORT", help="send mocap poses there")
     p.add_argument("--system-id", type=int, default=1, help="MAVLink system id = mocap body id")
-    p.add_argument("--start", type=float, nargs=2, default=(0.0, -1.5), metavar=("X", "Y"))
+    p.add_argument(
+        "--start",
+        type=float,
+        nargs=2,
+        default=(0.0, -1.5),
+        metavar=("X", "Y"),
+        help="power-up position on the floor (m, ENU; default 0 -1.5)",
+    )
     p.add_argument("--yaw", type=float, default=1.5707963, help="heading at power-up (rad, ENU)")
     p.add_argument("--hover-thrust", type=float, default=0.45, help="true hover thrust (0..1)")
     p.add_argument("--refuse-arming", action="store_true", help="fail the arming checks")
