@@ -158,6 +158,8 @@ CASES = [
     "league --resume {missing}",
     "league --out {other}",
     "league --out {run}",
+    "league --out {new} --set train.evader_opponent={run}",
+    "demo --out {league} --set rounds=3",
     "demo --out {text}",
     "demo --out {run}",
     # files that are not YAML configs

@@ -13,7 +13,7 @@ import threading
 
 import yaml
 
-from agilepe import __version__
+from agilepe import __version__, cli_support
 from agilepe.cli_support import seed as seed_type
 from agilepe.config import (
     SECTIONS,
@@ -291,12 +291,14 @@ class Terminated(KeyboardInterrupt):
 
 
 _STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
-_received: list[int] = []
-"""Stop signals this process received (a half-done import may fail in odd ways after one)."""
+_raised: list[int] = []
+"""Stop signals raised as exceptions wherever the program was (a half-done import may then fail
+in odd ways: whatever follows one is reported as the interruption it is)."""
 
 
 def _on_signal(signum, frame) -> None:
-    _received.append(signum)
+    _raised.append(signum)
+    cli_support.RECEIVED.append(signum)
     raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
 
 
@@ -318,12 +320,21 @@ def main(argv: list[str] | None = None) -> int:
     previous = {}
     if threading.current_thread() is threading.main_thread():
         previous = {s: signal.signal(s, _on_signal) for s in _STOP_SIGNALS}
-    _received.clear()
+    _raised.clear()
+    cli_support.RECEIVED.clear()
     try:
-        return _main(argv)
+        code = _main(argv)
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
+    if argv is None and cli_support.RECEIVED and code in (130, 143):
+        # A signal that cut JAX's start-up short can leave its C++ state half-built, and the
+        # interpreter's teardown then crashes (seen: SIGSEGV after the message). A command-line
+        # run (argv from sys.argv) has said all it has to say: leave without the teardown.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
 
 
 def _main(argv: list[str] | None) -> int:
@@ -344,8 +355,8 @@ def _main(argv: list[str] | None) -> int:
         print(f"\ninterrupted{' (SIGTERM)' if term else ''}", file=sys.stderr)
         return 143 if term else 130
     except Exception as e:
-        if _received:  # a signal cut an import or a computation short; it caused this
-            term = _received[0] == signal.SIGTERM
+        if _raised:  # a signal cut an import or a computation short; it caused this
+            term = _raised[0] == signal.SIGTERM
             print(f"\ninterrupted{' (SIGTERM)' if term else ''}", file=sys.stderr)
             return 143 if term else 130
         from agilepe.rl.checkpoint import CheckpointError

@@ -161,6 +161,10 @@ def seed(text: str) -> int:
     return value
 
 
+RECEIVED: list[int] = []
+"""Stop signals this process received (`agilepe.cli` and `GracefulStop` record them)."""
+
+
 class GracefulStop:
     """Within `with GracefulStop() as stop:`, SIGINT and SIGTERM set `stop.requested`.
 
@@ -192,6 +196,7 @@ class GracefulStop:
         return 128 + (self.signum or signal.SIGINT)
 
     def _handle(self, signum, frame) -> None:
+        RECEIVED.append(signum)
         if self.signum is not None:
             raise KeyboardInterrupt
         self.signum = signum

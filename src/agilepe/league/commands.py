@@ -55,7 +55,15 @@ def load_league_config(preset: str, regime: str | None = None, sets: list[str] |
                 f"unknown field {key}: a league's training fields are under train., "
                 f"e.g. --set train.{item}"
             ) from None
-    return override(cfg, sets or [])
+    cfg = override(cfg, sets or [])
+    for field in ("evader_opponent", "pursuer_opponent"):  # checked before anything is written
+        spec = getattr(cfg.train, field)
+        if not spec.startswith("scripted:"):
+            raise ConfigError(
+                f"train.{field} = {spec!r}: a league's warm-up and its per-round table play "
+                "scripted opponents: name one as scripted:<name> (`agilepe list-opponents`)"
+            )
+    return cfg
 
 
 def cmd_league(args: argparse.Namespace) -> int:
