@@ -506,3 +506,13 @@ def test_sigterm_checkpoints_a_league_which_then_resumes(tmp_path, capsys, where
     assert code == 0, err
     _, meta = C.load(d)
     assert meta["round"] == 2
+    # Its members can be named; what they name is what the league itself loads.
+    from agilepe.league.run import load_pools
+
+    _, pools = load_pools(d)
+    for role in ("pursuer", "evader"):
+        _, params, _ = load_spec(f"{d}@{role}:iter1", role)
+        slot = pools[role][1].index_of("iter1")
+        want = pools[role][1].member_params(slot)
+        for x, y in zip(jax.tree.leaves(params), jax.tree.leaves(want)):
+            np.testing.assert_array_equal(x, y)
