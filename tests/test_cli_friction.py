@@ -366,6 +366,7 @@ def test_league_progress_bar_shows_its_total_in_80_columns():
     league_commands.run_league(FakeLeague(), console=console)
     last = [x for x in buf.getvalue().splitlines() if x.strip()][-1]
     total = 2 * (cfg.train.frames + cfg.rounds * cfg.round_frames)
+    total += 2 * cfg.train.refine.frames * cfg.train.refine.enabled  # the finals' refinement
     assert f"1 M/{train_commands.frames_text(total)} frames" in last, last
     assert "ETA" in last and len(last) <= 80
 

@@ -16,6 +16,7 @@ TINY = [
     "train.curriculum.anneal_frames=256",
     "round_frames=512",
     "rounds=2",
+    "train.refine.frames=256",
     "eval_episodes=4",
     "train.tensorboard=false",
 ]
@@ -29,7 +30,7 @@ def test_demo_runs_a_pfsp_league_reports_and_reruns(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "PFSP league in" in text and "2 rounds" in text
     assert "| pursuer k vs scripted:flee |" in text and "| scripted:pn vs evader k |" in text
-    assert "| iter2 |" in text and "scripted:flee" in text and "Nash value" in text
+    assert "| iter2 |" in text and "| refined |" in text and "Nash value" in text
     assert (out / "payoff.png").stat().st_size > 10_000
     assert (out / "replay.png").stat().st_size > 10_000
     assert (out / "report.md").exists()
@@ -37,7 +38,8 @@ def test_demo_runs_a_pfsp_league_reports_and_reruns(tmp_path, capsys):
     captured = capsys.readouterr()
     assert "re-evaluating" in captured.err
     result = json.loads(captured.out)
-    assert result["rounds"] == 2 and len(result["crosseval"]["rows"]) == 4  # iter0-2 + scripted
+    # iter0-2, the refined finals, and the scripted pursuer
+    assert result["rounds"] == 2 and len(result["crosseval"]["rows"]) == 5
 
 
 def test_demo_refuses_a_directory_that_holds_something_else(tmp_path, capsys):

@@ -87,7 +87,7 @@ def test_report_cli_tables_curves_and_errors(tmp_path, capsys):
     assert stored["sp"]["runs"] == [str(r) for r in runs[:3]]
     assert (tmp_path / "report.md").read_text().startswith("## ")
     assert main(["report", str(tmp_path / "nothing")]) == 2
-    assert "nothing: not a league run" in capsys.readouterr().err
+    assert "nothing: no such directory" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="no league iterations"):
         seed_curves([fake_league(tmp_path / "empty", "sp", 0, [])])
 

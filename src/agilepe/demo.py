@@ -99,7 +99,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     write_replay(replay, env, r)
     (out / "report.md").write_text(report + "\n")
     if args.json:
-        print(json.dumps({"run": str(out), "rounds": run.round, "crosseval": cross}))
+        print(json.dumps({"run": str(out), "rounds": cfg.rounds, "crosseval": cross}))
         return 0
     n = cross["nash"]
     frames = run.sides["pursuer"].frames

@@ -226,7 +226,12 @@ def add_commands(sub) -> None:
     """Register the deployment subcommands on the `agilepe` sub-parser."""
     p = sub.add_parser("export", help="export a trained policy to ONNX for the onboard runtime")
     p.add_argument("run", help="run directory (its latest checkpoint) or a .ckpt file")
-    p.add_argument("--role", default="pursuer", choices=["pursuer", "evader"], help="which policy")
+    p.add_argument(
+        "--role",
+        default="pursuer",
+        choices=["pursuer", "evader"],
+        help="which policy (default pursuer)",
+    )
     p.add_argument("--out", required=True, help="ONNX file to write")
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -246,9 +251,15 @@ def add_commands(sub) -> None:
     p = sub.add_parser(
         "vehicle", help="a simulated PX4 vehicle on MAVLink (the project's simulator)"
     )
-    p.add_argument("--udp", default="127.0.0.1:14540", help="where to send MAVLink (HOST:PORT)")
+    p.add_argument(
+        "--udp",
+        default="127.0.0.1:14540",
+        help="where to send MAVLink (HOST:PORT; default 127.0.0.1:14540)",
+    )
     p.add_argument("--mocap", action="append", metavar="HOST:PORT", help="send mocap poses there")
-    p.add_argument("--system-id", type=int, default=1, help="MAVLink system id = mocap body id")
+    p.add_argument(
+        "--system-id", type=int, default=1, help="MAVLink system id = mocap body id (default 1)"
+    )
     p.add_argument(
         "--start",
         type=float,
@@ -257,11 +268,17 @@ def add_commands(sub) -> None:
         metavar=("X", "Y"),
         help="power-up position on the floor (m, ENU; default 0 -1.5)",
     )
-    p.add_argument("--yaw", type=float, default=1.5707963, help="heading at power-up (rad, ENU)")
-    p.add_argument("--hover-thrust", type=float, default=0.45, help="true hover thrust (0..1)")
+    p.add_argument(
+        "--yaw", type=float, default=1.5707963, help="heading at power-up (rad, ENU; default π/2)"
+    )
+    p.add_argument(
+        "--hover-thrust", type=float, default=0.45, help="true hover thrust (0..1; default 0.45)"
+    )
     p.add_argument("--refuse-arming", action="store_true", help="fail the arming checks")
     p.add_argument("--no-actuator", action="store_true", help="actuator delays and lag off")
-    p.add_argument("--duration", type=float, default=1e9, help="seconds to run")
+    p.add_argument(
+        "--duration", type=float, default=1e9, help="seconds to run (default: until stopped)"
+    )
     p.add_argument("--priority", type=int, default=0, help="SCHED_FIFO priority (0: normal)")
     p.set_defaults(func=cmd_vehicle)
 
@@ -270,8 +287,14 @@ def add_commands(sub) -> None:
     p.add_argument(
         "--evader", help="evader ONNX, run dir or scripted:<name> (default: a fresh random policy)"
     )
-    p.add_argument("--duration", type=float, default=20.0, help="seconds of policy flight")
-    p.add_argument("--out", default="runs/deploy-demo", help="folder for policies and logs")
+    p.add_argument(
+        "--duration", type=float, default=20.0, help="seconds of policy flight (default 20)"
+    )
+    p.add_argument(
+        "--out",
+        default="runs/deploy-demo",
+        help="folder for policies and logs (default runs/deploy-demo)",
+    )
     p.add_argument("--lockstep", action="store_true", help="one process on a simulated clock")
     p.add_argument("--seed", type=int, default=0, help="seed of the fresh random policies")
     p.add_argument(
