@@ -66,6 +66,7 @@ def test_flee_opens_the_distance_from_a_slow_pursuer():
     assert np.mean(d_h[:, t3]) < np.mean(d_h[:, 0])
 
 
+@pytest.mark.slow  # 1 800 full episodes over 18 compiled pairs: a soak, about 2 minutes
 @pytest.mark.parametrize("pursuer", names("pursuer"))
 def test_no_scripted_evader_leaves_the_arena(pursuer):
     """100 full 20 s episodes per pair, full domain randomization (the env default)."""
