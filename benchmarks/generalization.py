@@ -98,10 +98,10 @@ def versus_all(env, policy, params, opponents, episodes, seed, randomization) ->
     """`policy` against each of `opponents` (one role), `episodes` each: one summary per opponent."""
     pop = PopulationPolicy(tuple(opponents))
     idx = np.repeat(np.arange(len(opponents)), episodes)
-    mine, theirs = (params, {"index": idx})
-    p, e, pp, ep = (
-        (policy, pop, mine, theirs) if policy.role == "pursuer" else (pop, policy, theirs, mine)
-    )
+    fixed = {"index": idx}
+    first = policy.role == "pursuer"
+    p, e = (policy, pop) if first else (pop, policy)
+    pp, ep = (params, fixed) if first else (fixed, params)
     r = play(
         env,
         p,
