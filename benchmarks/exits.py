@@ -23,17 +23,10 @@ import jax
 import numpy as np
 
 from agilepe.env import PursuitEvasion, other
+from agilepe.env.observation import body_axes
 from agilepe.eval.match import play
 from agilepe.league.run import load_pools
 from agilepe.policies import names, resolve
-
-
-def _axes(quat: np.ndarray) -> np.ndarray:
-    """Body x and z axes in the world, (…, 2, 3), from (w, x, y, z) quaternions."""
-    w, x, y, z = np.moveaxis(quat, -1, 0)
-    bx = np.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], -1)
-    bz = np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], -1)
-    return np.stack([bx, bz], -2)
 
 
 def exits_of(env: PursuitEvasion, result: dict, label: str, opponent: str) -> list[dict]:
@@ -61,7 +54,7 @@ def exits_of(env: PursuitEvasion, result: dict, label: str, opponent: str) -> li
                     continue  # this agent of the team did not leave
                 normal = np.zeros(3)
                 normal[face % 3] = -1.0 if face < 3 else 1.0
-                bx, bz = _axes(t["quat"][e, last, a])
+                bx, bz = np.asarray(body_axes(t["quat"][e, last, a])).reshape(2, 3)
                 earlier = lambda s, last=last: max(last - round(s / dt), 0)
                 opp = [b for b in range(env.num_agents) if (b < n) != (a < n)]
                 rel = t["pos"][e, last, opp[0]] - p
