@@ -4,11 +4,22 @@ import os
 
 import pytest
 
-# Tests compile from scratch: `agilepe` commands run in-process leave the user's persistent
-# compilation cache alone (a test that measures the cache sets its own folder).
-os.environ.setdefault("AGILEPE_COMPILE_CACHE", "0")
+import atexit
+import shutil
+import tempfile
 
-from agilepe.sim.config import ActuatorConfig, RandomizationConfig, SimConfig
+# The suite shares one persistent compilation cache, new for each session: every test that
+# builds the same tiny programs (most of them) loads them instead of compiling again. The
+# user's own cache is never touched (a test that measures the cache sets its own folder).
+if "AGILEPE_COMPILE_CACHE" not in os.environ:
+    _cache = tempfile.mkdtemp(prefix="agilepe-test-jax-")
+    atexit.register(shutil.rmtree, _cache, ignore_errors=True)
+    os.environ["AGILEPE_COMPILE_CACHE"] = _cache
+
+from agilepe.cli_support import enable_compilation_cache  # noqa: E402
+from agilepe.sim.config import ActuatorConfig, RandomizationConfig, SimConfig  # noqa: E402
+
+enable_compilation_cache()
 
 
 @pytest.fixture

@@ -458,3 +458,44 @@ def test_early_endings_forfeit_the_rest_of_the_episode(open_env):
     calm = place(env, state, ahead)
     info = one_step(env, calm)[4]
     assert not bool(info["terminated"])
+
+
+@pytest.fixture(scope="module")
+def forfeit_env():
+    from agilepe.env.config import RewardConfig
+
+    return PursuitEvasion(EnvConfig(num_obstacles=0, reward=RewardConfig(alive=1.0, forfeit=1.0)))
+
+
+def test_the_reward_scores_an_early_end_like_the_in_fov_rate(forfeit_env):
+    """Alive and forfeit terms: the side that fails loses the rest of the episode, the other
+    keeps it; with them a watched evader's crash is worth less than its worst continuation."""
+    from agilepe.env.reward import unplayed_weight
+
+    env = forfeit_env
+    cfg = env.cfg
+    _, state = env.reset(jax.random.PRNGKey(7))
+    rest = float(unplayed_weight(cfg, jnp.float32(cfg.episode_steps - 1)))
+    g = 1 - 1 / cfg.reward.forfeit_horizon
+    assert rest == pytest.approx(sum(g**k for k in range(1, cfg.episode_steps)), rel=1e-4)
+    evader_out = place(env, state, [[2.0, 0.0, 1.5], [3.2, 0.0, 1.5]])
+    t = {k: np.asarray(v) for k, v in one_step(env, evader_out)[4]["reward_terms"].items()}
+    np.testing.assert_allclose(t["alive"], [1.0 + rest, 1.0], rtol=1e-5)
+    np.testing.assert_allclose(t["forfeit"], [rest, -rest], rtol=1e-5)
+    # Staying is worth at least this step's core and alive bonus: its worst continuation,
+    # watched at distance 0, earns alive − w_fov = 0 per step. Crashing is worth far less.
+    crash = sum(float(v[1]) for v in t.values())
+    stay = float(t["fov_dist"][1]) + 1.0
+    assert crash < stay - rest - cfg.reward.out_of_bounds + 1e-3
+    pursuer_out = place(env, state, [[-3.2, 0.0, 1.5], [0.0, 0.0, 1.5]])
+    t = {k: np.asarray(v) for k, v in one_step(env, pursuer_out)[4]["reward_terms"].items()}
+    np.testing.assert_allclose(t["alive"], [1.0, 1.0 + rest], rtol=1e-5)
+    np.testing.assert_allclose(t["forfeit"], [0.0, 0.0], atol=1e-6)
+    calm = place(env, state, [[-1.0, 0.0, 1.5], [1.0, 0.0, 1.5]])
+    t = one_step(env, calm)[4]["reward_terms"]
+    np.testing.assert_allclose(np.asarray(t["alive"]), [1.0, 1.0])
+    np.testing.assert_allclose(np.asarray(t["forfeit"]), [0.0, 0.0])
+    late = calm.replace(t=jnp.int32(cfg.episode_steps - 1))
+    info = one_step(env, late)[4]
+    assert bool(info["truncated"])
+    np.testing.assert_allclose(np.asarray(info["reward_terms"]["alive"]), [1.0, 1.0])

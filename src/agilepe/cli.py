@@ -274,6 +274,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_commands(sub)
     add_train_commands(sub)
     add_league_commands(sub)
+    from agilepe.league.exploit import add_command as add_exploit
+
+    add_exploit(sub)
     from agilepe.deploy.commands import add_commands as add_deploy_commands
 
     add_deploy_commands(sub)

@@ -39,10 +39,24 @@ class RewardConfig(Validated):
     out_of_bounds: float = bounded(100.0, 0.0, 10000.0)
     """Terminal penalty for leaving the arena, touching the floor or hitting an obstacle.
 
-    At least one discounted horizon of the worst core reward (w_fov / (1 − γ) = 100 at γ = 0.99):
-    otherwise an evader that is being watched gains by crashing on purpose."""
+    One discounted horizon of the worst core reward (w_fov / (1 − γ) = 100 at γ = 0.99), so that
+    a watched evader never gains by crashing now; `alive` removes the gain from crashing later."""
     collision: float = bounded(100.0, 0.0, 10000.0)
     """Terminal penalty for both agents of a mid-air collision (as large, for the same reason)."""
+    alive: float = bounded(1.0, 0.0, 100.0)
+    """Reward per step to every agent while the episode goes on (and, at an early end, the rest
+    of it to each agent that did not fail): ending an episode then costs the agent that ends it.
+
+    The evader's zero-sum core is never positive, so without it an early end saves the evader
+    the rest of the episode's cost: at 0 the warm-up evader left the arena in 87 % of its
+    training episodes after 6 M frames (README, "Why learned drones left the arena")."""
+    forfeit: float = bounded(0.0, 0.0, 10.0)
+    """Weight (× `fov_dist`) of the zero-sum core over the steps an early end leaves unplayed,
+    scored like the in-FOV rate: a lost evader (left, crashed or captured) as seen at distance
+    0 for the rest, a crashed pursuer as blind; paid at the last step."""
+    forfeit_horizon: float = bounded(100.0, 1.0, 1e6)
+    """H (steps): the unplayed rest of an episode is worth Σ_k≤R (1 − 1/H)^k steps, its
+    discounted length at PPO's γ = 1 − 1/H (0.99 ⇔ 100)."""
 
 
 @dataclass(frozen=True)

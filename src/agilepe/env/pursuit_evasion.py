@@ -395,6 +395,12 @@ class PursuitEvasion:
         )
         off_diag = ~jnp.eye(self.num_agents, dtype=bool)
         collided = jnp.any((pair < cfg.collision_distance) & off_diag, axis=-1)
+        terminated = jnp.any(left) | jnp.any(collided)
+        n = cfg.num_pursuers
+        lost = left[n:] | jnp.any(pe_dist < cfg.collision_distance, axis=0)
+        alive, forfeit = reward.forfeit_terms(
+            cfg, w, terminated, cfg.episode_steps - stepped.t, left | collided, lost
+        )
         terms = {
             "fov_dist": jnp.concatenate([core_p, core_e]),
             "speed": reward.speed_cost(cfg, w.speed, vel),
@@ -403,10 +409,11 @@ class PursuitEvasion:
             "smooth": smooth,
             "out_of_bounds": jnp.where(left, -w.out_of_bounds, 0.0),
             "collision": jnp.where(collided, -w.collision, 0.0),
+            "alive": alive,
+            "forfeit": forfeit,
         }
         total = sum(terms.values())
 
-        terminated = jnp.any(left) | jnp.any(collided)
         truncated = (stepped.t >= cfg.episode_steps) & ~terminated
         done = terminated | truncated
 
@@ -428,8 +435,6 @@ class PursuitEvasion:
         # An episode that ends early is scored over the full horizon: the steps it did not play
         # go to the side that did not fail. An evader that crashes or is captured counts as seen
         # for the rest; a pursuer that crashes leaves it unseen. Crashing on purpose never pays.
-        n = cfg.num_pursuers
-        lost = left[n:] | jnp.any(pe_dist < cfg.collision_distance, axis=0)
         forfeit = jnp.where(terminated & lost, cfg.episode_steps - steps, 0.0)
         info = {
             "terminated": terminated,

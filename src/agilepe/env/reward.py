@@ -14,7 +14,7 @@ from jax import Array
 from agilepe.env import arena
 from agilepe.env.config import EnvConfig
 
-TERMS = ("fov_dist", "speed", "edge", "close", "smooth", "out_of_bounds", "collision")
+TERMS = ("fov_dist", "speed", "edge", "close", "smooth", "out_of_bounds", "collision", "alive", "forfeit")
 """Names of the reward terms, in `info["reward_terms"]`."""
 
 
@@ -29,6 +29,8 @@ class RewardWeights:
     smooth: Array
     out_of_bounds: Array
     collision: Array
+    alive: Array
+    forfeit: Array
 
     @classmethod
     def from_config(cls, cfg: EnvConfig) -> RewardWeights:
@@ -84,3 +86,29 @@ def smooth_cost(w: Array, action: Array, previous: Array) -> tuple[Array, Array]
     """(−w·‖a_t − a_{t−1}‖², the unweighted ‖Δa‖²) on normalized CTBR commands."""
     delta = jnp.sum(jnp.square(action - previous), axis=-1)
     return -w * delta, delta
+
+
+def unplayed_weight(cfg: EnvConfig, remaining: Array) -> Array:
+    """Σ_{k=1..R} γ^k for R unplayed steps at γ = 1 − 1/H: the rest's worth at one reward per step."""
+    g = 1.0 - 1.0 / cfg.reward.forfeit_horizon
+    return g * (1.0 - jnp.power(g, remaining)) / (1.0 - g)
+
+
+def forfeit_terms(
+    cfg: EnvConfig, w: RewardWeights, ended: Array, remaining: Array, failed: Array, lost: Array
+) -> tuple[Array, Array]:
+    """(alive, forfeit) per agent (pursuers first) for one step.
+
+    `failed` (A,) marks agents that left, crashed or collided, `lost` (M,) evaders that left or
+    were captured, `ended` whether the episode terminated early with `remaining` steps unplayed.
+    Alive: w_alive now, plus w_alive for the rest to every agent that did not fail. Forfeit: the
+    lost evaders' rest at the worst core −w_forfeit·w_fov each, the pursuers sharing the
+    opposite (zero-sum); a crashed pursuer forfeits nothing, since blind scores 0 for both.
+    """
+    n = cfg.num_pursuers
+    rest = jnp.where(ended, unplayed_weight(cfg, remaining), 0.0)
+    alive = w.alive * (1.0 + rest * ~failed)
+    stake = w.forfeit * w.fov_dist * rest
+    evader = -stake * lost
+    pursuer = jnp.full((n,), -jnp.sum(evader) / n)
+    return alive, jnp.concatenate([pursuer, evader])
