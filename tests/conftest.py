@@ -1,12 +1,11 @@
 """Shared test fixtures."""
 
-import os
-
-import pytest
-
 import atexit
+import os
 import shutil
 import tempfile
+
+import pytest
 
 # The suite shares one persistent compilation cache, new for each session: every test that
 # builds the same tiny programs (most of them) loads them instead of compiling again. The

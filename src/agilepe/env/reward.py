@@ -14,7 +14,17 @@ from jax import Array
 from agilepe.env import arena
 from agilepe.env.config import EnvConfig
 
-TERMS = ("fov_dist", "speed", "edge", "close", "smooth", "out_of_bounds", "collision", "alive", "forfeit")
+TERMS = (
+    "fov_dist",
+    "speed",
+    "edge",
+    "close",
+    "smooth",
+    "out_of_bounds",
+    "collision",
+    "alive",
+    "forfeit",
+)
 """Names of the reward terms, in `info["reward_terms"]`."""
 
 
