@@ -44,10 +44,10 @@ def jink(ctx: S.Ctx, view, mem, key, speed):
     fresh = jnp.array([jnp.cos(angle), jnp.sin(angle), mem.timer + 0.4])
     fresh = fresh.at[2].add(jax.random.uniform(k_dt, (), maxval=0.8))
     wp = jnp.where(due, fresh, mem.waypoint)
-    v = jnp.array([wp[0], wp[1], 0.0]) * speed + S._cruise(ctx, view)
+    v = jnp.array([wp[0], wp[1], 0.0]) * speed + S.cruise_velocity(ctx, view)
     threat, _, _, known = nearest_opponent(view)
     return S.fly_velocity(
-        ctx, view, mem.replace(waypoint=wp), v, speed, S._watch(view, mem, threat, known)
+        ctx, view, mem.replace(waypoint=wp), v, speed, S.watch_heading(view, mem, threat, known)
     )
 
 
@@ -63,8 +63,8 @@ def flank(ctx: S.Ctx, view, mem, key, speed):
     lo, hi = S.safe_box(ctx.env)
     target = jnp.clip(behind.at[2].set(view.opp_pos[i][2]), lo, hi)
     v = S.goto_velocity(ctx, view, target, view.opp_vel[i])
-    v = jnp.where(known, v, S._cruise(ctx, view))
-    return S.fly_velocity(ctx, view, mem, v, speed, S._watch(view, mem, threat, known))
+    v = jnp.where(known, v, S.cruise_velocity(ctx, view))
+    return S.fly_velocity(ctx, view, mem, v, speed, S.watch_heading(view, mem, threat, known))
 
 
 @dataclass(frozen=True)

@@ -278,12 +278,12 @@ def direct_tracker(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
 # ----- evaders ----------------------------------------------------------------------------
 
 
-def _cruise(ctx: Ctx, view: View) -> Array:
+def cruise_velocity(ctx: Ctx, view: View) -> Array:
     """Vertical velocity back toward cruise height."""
     return jnp.array([0.0, 0.0, 1.0]) * (ctx.cfg.cruise_height - view.pos[2])
 
 
-def _watch(view: View, mem: Memory, threat: Array, known: Array) -> Array:
+def watch_heading(view: View, mem: Memory, threat: Array, known: Array) -> Array:
     """Heading toward the pursuer when known (to keep it in view); else a yaw setpoint half a
     radian ahead of the current heading, so the evader turns to look for it."""
     return jnp.where(known, heading_to(view.pos, threat), Q.yaw(view.quat) + 0.5 * mem.side)
@@ -306,9 +306,9 @@ def flee(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
     )
     push = jnp.concatenate([0.6 * field, jnp.zeros(1)])
     centre_pull = -0.15 * _horizontal(p)
-    v = speed * unit(away + push + centre_pull) + _cruise(ctx, view)
+    v = speed * unit(away + push + centre_pull) + cruise_velocity(ctx, view)
     v = jnp.where(known, v, goto_velocity(ctx, view, mem.home, jnp.zeros(3)))
-    return fly_velocity(ctx, view, mem, v, speed, _watch(view, mem, threat, known))
+    return fly_velocity(ctx, view, mem, v, speed, watch_heading(view, mem, threat, known))
 
 
 def break_turn(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
@@ -322,11 +322,11 @@ def break_turn(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
     )
     perp = unit(jnp.array([-los[1], los[0], 0.0]))
     side = jnp.where(jnp.dot(perp, -view.pos) >= 0.0, 1.0, -1.0)
-    dodge = (speed * (side * perp + 0.3 * unit(los))) + _cruise(ctx, view)
+    dodge = (speed * (side * perp + 0.3 * unit(los))) + cruise_velocity(ctx, view)
     hold = goto_velocity(ctx, view, mem.home, jnp.zeros(3))
     trigger = known & (dist < ctx.cfg.break_distance) & in_cone
     v = jnp.where(trigger, dodge, hold)
-    return fly_velocity(ctx, view, mem, v, speed, _watch(view, mem, threat, known))
+    return fly_velocity(ctx, view, mem, v, speed, watch_heading(view, mem, threat, known))
 
 
 def weave(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
@@ -336,8 +336,8 @@ def weave(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
     perp = unit(jnp.array([-los[1], los[0], 0.0]))
     phase = 2 * jnp.pi * mem.timer / ctx.cfg.weave_period
     lateral = mem.side * jnp.sin(phase) * perp
-    v = speed * (0.9 * lateral + 0.4 * unit(los)) - 0.3 * _horizontal(view.pos) + _cruise(ctx, view)
-    return fly_velocity(ctx, view, mem, v, speed, _watch(view, mem, threat, known))
+    v = speed * (0.9 * lateral + 0.4 * unit(los)) - 0.3 * _horizontal(view.pos) + cruise_velocity(ctx, view)
+    return fly_velocity(ctx, view, mem, v, speed, watch_heading(view, mem, threat, known))
 
 
 def waypoints(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
@@ -350,7 +350,7 @@ def waypoints(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
     wp = jnp.where(arrived | timeout, fresh, mem.waypoint)
     mem = mem.replace(waypoint=wp)
     v = goto_velocity(ctx, view, wp, jnp.zeros(3))
-    return fly_velocity(ctx, view, mem, v, speed, _watch(view, mem, threat, known))
+    return fly_velocity(ctx, view, mem, v, speed, watch_heading(view, mem, threat, known))
 
 
 def fast_spin(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
