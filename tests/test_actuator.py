@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from agilepe import sim
+from agilepe.config import ConfigError
 from agilepe.sim import actuator, randomization
 from agilepe.sim import quaternion as Q
 from agilepe.sim.config import ActuatorConfig, RandomizationConfig, SimConfig
@@ -52,6 +53,27 @@ def test_step_shows_smoothing_time_constant():
     t = (np.arange(20) + 1) * cfg.sub_dt
     expected = a1 + (a0 - a1) * np.exp(-t / cfg.actuator.smoothing)
     np.testing.assert_allclose(applied[start : start + 20, 0, 0], expected, rtol=1e-5)
+
+
+def test_per_channel_smoothing_and_nominal_gains():
+    """`channel_smoothing` gives each channel its λ and the nominal gains scale what is applied
+    (what `agilepe calibrate` writes); strength 0 keeps them, as the nominal vehicle."""
+    lams, gains = (0.012, 0.004, 0.0064, 0.009), (0.9, 1.1, 1.0, 0.8)
+    cfg = SimConfig(
+        actuator=ActuatorConfig(channel_smoothing=lams, thrust_gain=gains[0], rate_gain=gains[1:])
+    )
+    t = (np.arange(20) + 1) * cfg.sub_dt
+    for ch in (0, 1, 3):
+        _, cmds, applied = step_response(cfg, ch)
+        tau = cfg.actuator.thrust_delay if ch == 0 else cfg.actuator.rate_delay
+        start = 5 * cfg.substeps + randomization.delay_substeps(tau, cfg)
+        a0 = applied[start - 1, 0, ch]
+        a1 = gains[ch] * cmds[-1, 0, ch]
+        expected = a1 + (a0 - a1) * np.exp(-t / lams[ch])
+        np.testing.assert_allclose(applied[start : start + 20, 0, ch], expected, rtol=1e-5)
+    assert SimConfig().actuator.smoothing_per_channel == (0.0064,) * 4
+    with pytest.raises(ConfigError, match="channel_smoothing"):
+        ActuatorConfig(channel_smoothing=(0.01, 0.01, 0.01))
 
 
 EPISODE_ONLY = RandomizationConfig(

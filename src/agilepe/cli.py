@@ -79,10 +79,11 @@ def cmd_fly(args: argparse.Namespace) -> int:
     console.print(table)
     a = cfg.actuator
     hover = rows[0]
+    lams = "/".join(f"{x * 1e3:.1f}" for x in a.smoothing_per_channel)
+    smoothing = f"{a.smoothing * 1e3:.1f} ms" if not a.channel_smoothing else f"{lams} ms (T/x/y/z)"
     console.print(
         f"configured delays: thrust {a.thrust_delay * 1e3:.1f} ms, rates {a.rate_delay * 1e3:.1f} ms "
-        f"(resolved to whole {cfg.sub_dt * 1e3:.1f} ms sub-steps), smoothing λ = "
-        f"{a.smoothing * 1e3:.1f} ms"
+        f"(resolved to whole {cfg.sub_dt * 1e3:.1f} ms sub-steps), smoothing λ = {smoothing}"
     )
     console.print(f"hover drift over {args.duration:g} s: {hover['max_displacement_m']:.2e} m")
     if args.randomize:
@@ -277,6 +278,9 @@ def build_parser() -> argparse.ArgumentParser:
     from agilepe.deploy.commands import add_commands as add_deploy_commands
 
     add_deploy_commands(sub)
+    from agilepe.calibrate.commands import add_command as add_calibrate
+
+    add_calibrate(sub)
     return parser
 
 

@@ -2,7 +2,7 @@
 
 A command issued at control step k is held for one control step. Each channel sees it after
 its delay d (whole RK4 sub-steps, per drone), then through a first-order filter with time
-constant λ, then times its gain. Commands and delays change only at control steps, so the
+constant λ (one per channel, or one for all), then times its gain. Commands and delays change only at control steps, so the
 delayed command during step k is one of two history entries, switching at sub-step d mod n;
 the window is a short history of control commands, not of sub-steps.
 
@@ -61,10 +61,15 @@ def history_length(cfg: SimConfig) -> int:
     return max_delay_substeps(cfg) // cfg.substeps + 2
 
 
-def smoothing_alpha(cfg: SimConfig) -> float:
-    """Per-sub-step gain of the exact zero-order-hold first-order filter."""
-    lam = cfg.actuator.smoothing
-    return 1.0 if lam <= 0.0 else 1.0 - math.exp(-cfg.sub_dt / lam)
+def smoothing_alpha(lam: float, sub_dt: float) -> float:
+    """Per-sub-step gain of the exact zero-order-hold first-order filter of time constant λ."""
+    return 1.0 if lam <= 0.0 else 1.0 - math.exp(-sub_dt / lam)
+
+
+def smoothing_alphas(cfg: SimConfig) -> tuple[float, float, float, float]:
+    """The filter gain of each channel [T, ωx, ωy, ωz]."""
+    lams = cfg.actuator.smoothing_per_channel
+    return tuple(smoothing_alpha(lam, cfg.sub_dt) for lam in lams)  # type: ignore[return-value]
 
 
 def init(command: Array, cfg: SimConfig, params: DroneParams | None = None) -> ActuatorState:
@@ -172,10 +177,11 @@ def substep(window: Window, output: Comps, j: Array | int, cfg: SimConfig) -> tu
     """Advance the filter through sub-step j; return (new filter output, applied [T, ωx, ωy, ωz])."""
     if not cfg.actuator.enabled:
         return window.after, tuple(c * g for c, g in zip(window.after, window.gain))
-    alpha = smoothing_alpha(cfg)
     out = tuple(
         o + alpha * (jnp.where(j >= s, b, a) - o)
-        for o, a, b, s in zip(output, window.before, window.after, window.switch)
+        for o, a, b, s, alpha in zip(
+            output, window.before, window.after, window.switch, smoothing_alphas(cfg)
+        )
     )
     return out, tuple(o * g for o, g in zip(out, window.gain))
 

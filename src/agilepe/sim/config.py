@@ -22,6 +22,30 @@ class ActuatorConfig(Validated):
     """Nominal body-rate response delay τ_ω (s)."""
     smoothing: float = bounded(0.0064, 0.0, 1.0)
     """First-order smoothing time constant λ (s) after the delay; 0 disables it."""
+    channel_smoothing: tuple[float, ...] = bounded((), 0.0, 1.0)
+    """Per-channel λ (s) [thrust, roll, pitch, yaw] in place of `smoothing`; empty (the
+    default): every channel uses `smoothing`. `agilepe calibrate` fits and writes it."""
+    thrust_gain: float = bounded(1.0, 0.1, 10.0)
+    """Nominal thrust gain: applied thrust = gain × smoothed command (1: the deployment's
+    hover-thrust map is exact). The per-episode bias and per-step noise multiply it."""
+    rate_gain: tuple[float, float, float] = bounded((1.0, 1.0, 1.0), 0.1, 10.0)
+    """Nominal body-rate gains (roll, pitch, yaw): the rate the vehicle flies per commanded
+    rate; randomization multiplies them like the thrust gain."""
+
+    def check(self) -> None:
+        """Cross-field rule: per-channel smoothing names all four channels or none."""
+        if len(self.channel_smoothing) not in (0, 4):
+            raise ConfigError(
+                f"channel_smoothing = {list(self.channel_smoothing)!r} must hold 4 values "
+                "[thrust, roll, pitch, yaw] or none"
+            )
+
+    @property
+    def smoothing_per_channel(self) -> tuple[float, float, float, float]:
+        """λ (s) of each channel [thrust, roll, pitch, yaw]."""
+        if self.channel_smoothing:
+            return tuple(self.channel_smoothing)  # type: ignore[return-value]
+        return (self.smoothing,) * 4
 
 
 @dataclass(frozen=True)

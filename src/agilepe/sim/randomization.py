@@ -29,9 +29,9 @@ class DroneParams:
     drag: Array
     """Linear drag coefficients D (…, 3), 1/s, per world axis (0 = nominal)."""
     thrust_gain: Array
-    """Actuator thrust gain bias (…,) for the episode (1 = nominal)."""
+    """Actuator thrust gain (…,) for the episode: the configured nominal gain × its bias."""
     rate_gain: Array
-    """Actuator body-rate gain biases (…, 3) for the episode (1 = nominal)."""
+    """Actuator body-rate gains (…, 3) for the episode: nominal gains × biases."""
     thrust_delay: Array
     """Centre of the thrust delay (…,) in RK4 sub-steps, int32."""
     rate_delay: Array
@@ -68,14 +68,15 @@ def max_delay_substeps(cfg: SimConfig) -> int:
 
 
 def nominal(cfg: SimConfig, shape: tuple[int, ...] = ()) -> DroneParams:
-    """Nominal parameters: unit scales and gains, zero drag and noise, fixed nominal delays."""
+    """Nominal parameters: unit scales, the configured gains, zero drag and noise, fixed
+    nominal delays."""
     ones = jnp.ones(shape, jnp.float32)
     zero_i = jnp.zeros(shape, jnp.int32)
     return DroneParams(
         thrust_scale=ones,
         drag=jnp.zeros((*shape, 3), jnp.float32),
-        thrust_gain=ones,
-        rate_gain=jnp.ones((*shape, 3), jnp.float32),
+        thrust_gain=ones * cfg.actuator.thrust_gain,
+        rate_gain=jnp.ones((*shape, 3), jnp.float32) * jnp.asarray(cfg.actuator.rate_gain),
         thrust_delay=jnp.full(shape, delay_substeps(cfg.actuator.thrust_delay, cfg), jnp.int32),
         rate_delay=jnp.full(shape, delay_substeps(cfg.actuator.rate_delay, cfg), jnp.int32),
         thrust_noise=jnp.zeros(shape, jnp.float32),
@@ -148,8 +149,8 @@ def sample_from_uniform(u: Array, cfg: SimConfig, strength: Array | float = 1.0)
     return DroneParams(
         thrust_scale=sym(u[..., 0], r.thrust_scale_error),
         drag=s * (lo + (hi - lo) * u[..., 1:4]),
-        thrust_gain=sym(u[..., 4], r.thrust_gain_error),
-        rate_gain=sym(u[..., 5:8], r.rate_gain_error),
+        thrust_gain=cfg.actuator.thrust_gain * sym(u[..., 4], r.thrust_gain_error),
+        rate_gain=jnp.asarray(cfg.actuator.rate_gain) * sym(u[..., 5:8], r.rate_gain_error),
         thrust_delay=delay(u[..., 8], cfg.actuator.thrust_delay, r.thrust_delay_jitter),
         rate_delay=delay(u[..., 9], cfg.actuator.rate_delay, r.rate_delay_jitter),
         thrust_noise=jnp.broadcast_to(s * r.thrust_gain_noise, shape).astype(jnp.float32),
