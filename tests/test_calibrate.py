@@ -21,6 +21,8 @@ from agilepe.config import SECTIONS, load_yaml
 from agilepe.deploy import frames
 from agilepe.sim.config import SimConfig
 
+DURATION = 30.0
+"""Seconds of synthetic flight: at 30 s the thrust λ's own std is about 5 % (benchmark)."""
 FAST = FitOptions(bootstrap=6)
 """Few bootstrap refits: the tests check the fit, the uncertainties only for being sane."""
 
@@ -60,8 +62,8 @@ def check_recovery(cal, true: S.TrueActuator, cfg: SimConfig, gain_tol=0.05, lam
 
 @functools.cache
 def flight(name: str, noise: bool = True) -> S.SyntheticLog:
-    """A 30 s synthetic calibration log of a parameter set (flown once per test session)."""
-    return S.synthetic_log(SETS[name], 30.0, seed=3, noise=noise)
+    """A synthetic calibration log of a parameter set (flown once per test session)."""
+    return S.synthetic_log(SETS[name], DURATION, seed=3, noise=noise)
 
 
 @functools.cache
@@ -204,25 +206,13 @@ def test_cli_calibrates_a_ulog_into_a_config_train_takes(px4_log, tmp_path, caps
     assert "pass --force" in capsys.readouterr().err
 
 
-def write_flight_log(log: S.SyntheticLog, path, hover: float = 0.45, pose_noise: float = 2e-4):
-    """The synthetic flight as `agilepe deploy` logs it: per control step a mocap frame (the
-    simulator's state then, millimetre noise), arriving 3 ± 0.5 ms later; a tick reads it
-    0.5–2 ms after that and sends the command the simulator applied from the frame's time."""
+def write_flight_log(log: S.SyntheticLog, path, pose_noise: float) -> None:
+    """The synthetic flight as `agilepe deploy` logs it (see `synthetic.mocap_ticks`)."""
     from agilepe.deploy.flightlog import FlightLog
 
-    rng = np.random.default_rng(5)
     out = FlightLog(path, {"role": "pursuer"})
-    dt = log.cfg.control_dt
-    for k, cmd in enumerate(log.commands):
-        arrival = 100.0 + k * dt + 0.003 + rng.normal(0.0, 0.0005)
-        age = rng.uniform(0.0005, 0.002)
-        q = log.quat[k] + rng.normal(0.0, pose_noise / 4, 4)  # ~0.1 mrad
-        out.write_tick({
-            "t": arrival + age, "phase": "policy", "sent": "rates", "response": "NONE",
-            "pos": log.pos[k] + rng.normal(0.0, pose_noise, 3), "quat": q / np.linalg.norm(q),
-            "vel": np.zeros(3), "mocap_age": age, "ctbr": cmd,
-            "thrust_px4": float(cmd[0] * hover / 9.81), "events": [],
-        })  # fmt: skip
+    for tick in S.mocap_ticks(log, hover=0.45, pose_noise=pose_noise):
+        out.write_tick(tick)
     out.close()
 
 

@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from agilepe.calibrate.fit import ChannelFit, FitOptions, fit_channel, fit_group
+from agilepe.calibrate.fit import ChannelFit, FitOptions, check_channels, fit_channel, fit_group
 from agilepe.calibrate.series import CHANNELS, CalibrationError, Recording
-from agilepe.config import SECTIONS, ConfigError, from_dict, section_data
+from agilepe.config import SECTIONS, ConfigError, from_dict, read_yaml, section_data, to_dict
 from agilepe.sim.config import SimConfig
 
 RATES = ("roll", "pitch", "yaw")
@@ -71,10 +71,10 @@ class Calibration:
 
     def sim_config(self, base: SimConfig | None = None) -> SimConfig:
         """`base` with the calibrated actuator, validated like every config."""
-        base = base or SimConfig()
-        data = {"actuator": {**_actuator_dict(base), **self.actuator()}}
+        data = to_dict(base or SimConfig())
+        data["actuator"].update(self.actuator())
         try:
-            cfg = from_dict(SimConfig, {**_sim_dict(base), **data})
+            cfg = from_dict(SimConfig, data)
         except ConfigError as e:
             raise CalibrationError(
                 f"the fitted values are outside the simulator's ranges: {e}"
@@ -101,16 +101,6 @@ def _num(x: float) -> float | None:
     return None if math.isnan(x) else x
 
 
-def _sim_dict(cfg: SimConfig) -> dict:
-    from agilepe.config import to_dict
-
-    return to_dict(cfg)
-
-
-def _actuator_dict(cfg: SimConfig) -> dict:
-    return _sim_dict(cfg)["actuator"]
-
-
 def calibrate(rec: Recording, sub_dt: float, opts: FitOptions | None = None) -> Calibration:
     """Fit every channel of `rec` on a grid of `sub_dt` sub-steps."""
     opts = opts or FitOptions()
@@ -118,6 +108,7 @@ def calibrate(rec: Recording, sub_dt: float, opts: FitOptions | None = None) -> 
     if missing:
         raise CalibrationError(f"{rec.source}: missing channels: {', '.join(missing)}")
     ch = rec.channels
+    check_channels([ch[c] for c in CHANNELS], sub_dt, opts)
     thrust = fit_channel(ch["thrust"], sub_dt, opts)
     rates = fit_group([ch[c] for c in RATES], sub_dt, opts)
     free = {"thrust": thrust, **dict(zip(RATES, rates.free))}
@@ -192,11 +183,10 @@ def write_config(cal: Calibration, path: str | Path, base: SimConfig | None = No
     if h is not None and cal.hover_source == "none":
         header.append(f"# deploy with hover_thrust = {h[0]:.4f} (thrust_gain is relative to it)")
     Path(path).write_text("\n".join(header) + "\n" + body, encoding="utf-8")
-    from agilepe.config import read_yaml
-
     again = from_dict(SimConfig, section_data(read_yaml(path), SimConfig, SECTIONS["sim"]))
-    if again.actuator != cfg.actuator:  # the file says what was fitted, exactly
-        raise CalibrationError(f"{path}: the written config does not read back as fitted")
+    for key in cal.actuator():  # the file says what was fitted, exactly
+        if getattr(again.actuator, key) != getattr(cfg.actuator, key):
+            raise CalibrationError(f"{path}: {key} does not read back as fitted")
     return cfg
 
 
@@ -246,14 +236,10 @@ def plot(cal: Calibration, rec: Recording, opts: FitOptions, out: str | Path) ->
 
 def _busy_window(ch, t: np.ndarray, width: float) -> float:
     """Start of the `width`-second window with the most command variation, within the samples."""
-    lo, hi = float(t[0]), float(max(t[0], t[-1] - width))
-    starts = np.linspace(lo, hi, 50)
-    score = [
-        np.std(
-            ch.command[(ch.command_t >= s) & (ch.command_t <= s + width)]
-            if np.any((ch.command_t >= s) & (ch.command_t <= s + width))
-            else [0.0]
-        )
-        for s in starts
-    ]
-    return float(starts[int(np.argmax(score))])
+    starts = np.linspace(float(t[0]), float(max(t[0], t[-1] - width)), 50)
+
+    def spread(start: float) -> float:
+        inside = (ch.command_t >= start) & (ch.command_t <= start + width)
+        return float(np.std(ch.command[inside])) if np.any(inside) else 0.0
+
+    return float(starts[int(np.argmax([spread(x) for x in starts]))])

@@ -14,12 +14,14 @@ rates: a gyro bias), with d a whole number of simulator sub-steps. The fit is se
 - λ is searched on a log grid, then refined by bounded Brent minimization
   (`scipy.optimize.minimize_scalar`) around the best grid point.
 
-Uncertainties come from a moving-block residual bootstrap: the fitted response plus blocks of
-the residuals resampled with replacement, refitted, `bootstrap` times; each figure's ± is the
-standard deviation over the refits. Blocks (0.25 s by default) rather than single residuals,
-because the residuals are correlated in time (the simulator's gain noise is held for a control
-step, a real vehicle's vibration and model error last longer), and a bootstrap of independent
-draws — like the Jacobian covariance of an ordinary least-squares fit — would understate them.
+Uncertainties come from a moving-block bootstrap: the log's samples are resampled in blocks
+(0.25 s by default) with replacement, with the command history they belong to, and refitted,
+`bootstrap` times; each figure's ± is the standard deviation over the refits. Blocks of
+samples rather than single residuals, for two reasons: the errors are correlated in time (the
+simulator's gain noise is held for a control step, a real vehicle's vibration and model error
+last longer), and they grow with the signal (a multiplicative gain noise) — resampling
+independent residuals, like the Jacobian covariance of an ordinary least-squares fit, would
+understate both (measured: gain errors up to 3.4 of its σ on synthetic logs).
 """
 
 from __future__ import annotations
@@ -238,6 +240,14 @@ def check_channel(ch: Channel, p: model.Prepared, opts: FitOptions) -> None:
         )
 
 
+def check_channels(chans: list[Channel], sub_dt: float, opts: FitOptions | None = None) -> None:
+    """Refuse, before any fitting, a channel that is too short or has no excitation."""
+    opts = opts or FitOptions()
+    max_d = int(math.floor(opts.max_delay / sub_dt + 1e-9))
+    for ch in chans:
+        check_channel(ch, model.prepare(ch, sub_dt, max_d, opts.warmup, opts.gap), opts)
+
+
 def fit_channel(
     ch: Channel, sub_dt: float, opts: FitOptions | None = None, delay: int | None = None
 ) -> ChannelFit:
@@ -271,22 +281,29 @@ def fit_group(
     ys = [p.y for p in preps]
     offsets = [ch.name != "thrust" for ch in chans]
     free, shared, grids = _fit(preps, ys, offsets, delays, lams)
+    for ch, p, f, sh in zip(chans, preps, free, shared):  # before spending time on refits
+        _verify(ch, p, f, delays, sub_dt, opts)
+        _verify(ch, p, sh, delays, sub_dt, opts)
     rng = np.random.default_rng(opts.seed)
     boot_free: list[list[_Best]] = [[] for _ in chans]
     boot_shared: list[list[_Best]] = [[] for _ in chans]
+    # Channels sampled together (the three gyro axes) are resampled together: the same blocks
+    # keep whatever their errors share.
+    together = all(np.array_equal(p.t, preps[0].t) for p in preps)
     for _ in range(opts.bootstrap):
-        ys = []
-        for p, b in zip(preps, free):
-            fitted = model.response(p, b.delay, b.lam, b.gain, b.offset)
-            spacing = float(np.median(np.diff(p.t))) if p.samples > 1 else 1.0
-            idx = _blocks(p.samples, int(round(opts.block / max(spacing, 1e-9))), rng)
-            ys.append(fitted + (p.y - fitted)[idx])
+        subs, ys = [], []
+        for j, p in enumerate(preps):
+            if j == 0 or not together:
+                spacing = float(np.median(np.diff(p.t))) if p.samples > 1 else 1.0
+                idx = _blocks(p.samples, int(round(opts.block / max(spacing, 1e-9))), rng)
+            subs.append(p.take(idx))
+            ys.append(p.y[idx])
         # Near the fit: delays within ±10 sub-steps, λ within ±6 grid points.
         lo, hi = min(b.delay for b in free) - 10, max(b.delay for b in free) + 10
         sub_d = delays[(delays >= lo) & (delays <= hi)]
         k = [int(np.searchsorted(lams, b.lam)) for b in free]
         sub_l = lams[max(min(k) - 6, 0) : max(k) + 7]
-        f, s, _ = _fit(preps, ys, offsets, sub_d, sub_l)
+        f, s, _ = _fit(subs, ys, offsets, sub_d, sub_l)
         for j in range(len(chans)):
             boot_free[j].append(f[j])
             boot_shared[j].append(s[j])
@@ -318,8 +335,8 @@ def _fit(preps, ys, offsets, delays, lams) -> tuple[list[_Best], list[_Best], li
     return free, shared, grids
 
 
-def _result(ch, p, b, grid, delays, boot, sub_dt, opts) -> ChannelFit:
-    """The fit's figures, its checks applied (a bound reached, a poor fit: an error)."""
+def _verify(ch: Channel, p: model.Prepared, b: _Best, delays, sub_dt: float, opts) -> None:
+    """Refuse a fit that does not describe the log: poor, inverted, or at a search limit."""
     fitted = model.response(p, b.delay, b.lam, b.gain, b.offset)
     resid = p.y - fitted
     tss = float(np.sum((p.y - p.y.mean()) ** 2))
@@ -348,6 +365,14 @@ def _result(ch, p, b, grid, delays, boot, sub_dt, opts) -> ChannelFit:
             "lag of the command (wrong topic, or a controller far slower than the model)"
         )
 
+
+def _result(ch, p, b, grid, delays, boot, sub_dt, opts) -> ChannelFit:
+    """The fit's figures."""
+    fitted = model.response(p, b.delay, b.lam, b.gain, b.offset)
+    resid = p.y - fitted
+    tss = float(np.sum((p.y - p.y.mean()) ** 2))
+    r2 = 1.0 - float(resid @ resid) / tss if tss > 0 else 0.0
+
     def std(values) -> float:
         return float(np.std(values, ddof=1)) if len(values) > 1 else float("nan")
 
@@ -356,7 +381,7 @@ def _result(ch, p, b, grid, delays, boot, sub_dt, opts) -> ChannelFit:
         name=ch.name,
         delay_steps=int(b.delay),
         delay=b.delay * sub_dt,
-        delay_std=std([r.delay * sub_dt for r in boot]),
+        delay_std=std([r.delay for r in boot]) * sub_dt,
         time_constant=b.lam,
         time_constant_std=std([r.lam for r in boot]),
         gain=b.gain,

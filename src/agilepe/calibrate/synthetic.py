@@ -217,6 +217,31 @@ def synthetic_log(
     return SyntheticLog(rec, commands, command_t, applied, pos, quat, cfg)
 
 
+def mocap_ticks(
+    log: SyntheticLog, hover: float = 0.45, pose_noise: float = 1e-4, seed: int = 5
+) -> list[dict]:
+    """The flight as `agilepe deploy` would log it: one tick record per control step.
+
+    Each control step's start state is a mocap frame (position noise `pose_noise` m,
+    attitude noise about a quarter of it in rad), arriving 3 ± 0.5 ms later; the tick reads it
+    0.5–2 ms after that and sends the command the simulator applied from the frame's time.
+    """
+    rng = np.random.default_rng(seed)
+    dt, g = log.cfg.control_dt, log.cfg.gravity
+    ticks = []
+    for k, cmd in enumerate(log.commands):
+        arrival = 100.0 + k * dt + 0.003 + rng.normal(0.0, 0.0005)
+        age = float(rng.uniform(0.0005, 0.002))
+        q = log.quat[k] + rng.normal(0.0, pose_noise / 4, 4)
+        ticks.append({
+            "t": arrival + age, "phase": "policy", "sent": "rates", "response": "NONE",
+            "pos": log.pos[k] + rng.normal(0.0, pose_noise, 3), "quat": q / np.linalg.norm(q),
+            "vel": np.zeros(3), "mocap_age": age, "ctbr": cmd,
+            "thrust_px4": float(cmd[0] * hover / g), "events": [],
+        })  # fmt: skip
+    return ticks
+
+
 def true_delay_steps(seconds: float, cfg: SimConfig) -> int:
     """The whole sub-steps the simulator resolves a delay to."""
     return int(round(seconds / cfg.sub_dt))
@@ -233,6 +258,7 @@ __all__ = [
     "TrueActuator",
     "excitation",
     "fly",
+    "mocap_ticks",
     "relative_error",
     "synthetic_log",
     "true_delay_steps",
