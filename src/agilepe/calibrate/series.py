@@ -87,3 +87,23 @@ class Recording:
     """Where `hover_thrust` came from (a log parameter, the user, the flight's own map)."""
     notes: tuple[str, ...] = field(default_factory=tuple)
     """What the reader chose or assumed (topic used, segments dropped), for the report."""
+
+
+def from_arrays(
+    source: str,
+    command_t: np.ndarray,
+    commands: np.ndarray,
+    response_t: np.ndarray,
+    rates: np.ndarray,
+    thrust: np.ndarray,
+    hover_thrust: float | None = None,
+    hover_source: str = "",
+) -> Recording:
+    """A recording from plain arrays, in the simulator's units and frames: commands (K, 4)
+    [T m/s², ωx, ωy, ωz rad/s FLU] at `command_t` (K,), measured body rates (N, 3) and specific
+    force along body z (N,) at `response_t` (N,). Any plant or logger can be calibrated so."""
+    commands, rates = np.asarray(commands, float), np.asarray(rates, float)
+    channels = {"thrust": Channel("thrust", command_t, commands[:, 0], response_t, thrust)}
+    for i, name in enumerate(CHANNELS[1:]):
+        channels[name] = Channel(name, command_t, commands[:, 1 + i], response_t, rates[:, i])
+    return Recording(source, channels, hover_thrust, hover_source)

@@ -11,14 +11,14 @@ irregular times, so a fit sees what it would see in a PX4 log.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from agilepe import sim
-from agilepe.calibrate.series import Channel, Recording
+from agilepe.calibrate.series import Recording, from_arrays
 from agilepe.sim import quaternion as Q
 from agilepe.sim import randomization
 from agilepe.sim.config import ActuatorConfig, G, RandomizationConfig, SimConfig
@@ -196,24 +196,13 @@ def synthetic_log(
     # A sensor sample of sub-step i reads the value applied during it, near its middle.
     keep = np.nonzero(rng.random(k * n) < min(1.0, sensors.rate_hz * dt))[0]
     sample_t = (keep + 0.5) * dt + jitter(len(keep))
-    channels = {
-        "thrust": Channel(
-            "thrust",
-            command_t,
-            commands[:, 0],
-            sample_t,
-            applied[keep, 0] + rng.normal(0.0, sensors.accel_noise, len(keep)),
-        )
-    }
-    for axis, name in enumerate(("roll", "pitch", "yaw")):
-        noisy = applied[keep, 1 + axis] + sensors.gyro_bias[axis]
-        noisy = noisy + rng.normal(0.0, sensors.gyro_noise, len(keep))
-        channels[name] = Channel(name, command_t, commands[:, 1 + axis], sample_t, noisy)
-    rec = Recording(
-        source=f"synthetic ({duration:g} s, seed {seed})",
-        channels=channels,
-        notes=(f"{true}",),
+    rates = applied[keep, 1:] + np.asarray(sensors.gyro_bias)
+    rates = rates + rng.normal(0.0, sensors.gyro_noise, rates.shape)
+    thrust = applied[keep, 0] + rng.normal(0.0, sensors.accel_noise, len(keep))
+    rec = from_arrays(
+        f"synthetic ({duration:g} s, seed {seed})", command_t, commands, sample_t, rates, thrust
     )
+    rec = replace(rec, notes=(f"{true}",))
     return SyntheticLog(rec, commands, command_t, applied, pos, quat, cfg)
 
 
