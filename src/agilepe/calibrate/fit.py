@@ -227,7 +227,7 @@ def check_channel(ch: Channel, p: model.Prepared, opts: FitOptions) -> None:
             f"{ch.name}: too short: {p.samples} usable response samples over {span:.1f} s "
             f"(at least {opts.min_samples} over {opts.min_duration:g} s needed, after "
             f"{opts.max_delay + opts.warmup:g} s of warm-up and without breaks); record a "
-            "longer calibration flight (60 s per axis is comfortable)"
+            "longer calibration flight (60 s of excitation is comfortable)"
         )
     seen = (ch.command_t >= p.t[0] - opts.max_delay) & (ch.command_t <= p.t[-1])
     spread = float(np.std(ch.command[seen])) if np.any(seen) else 0.0
