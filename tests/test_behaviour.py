@@ -168,14 +168,16 @@ def test_lateral_oscillation_frequency_of_a_sinusoid():
     assert all(math.isnan(x) for x in B.oscillation(np.zeros(T), DT))
 
 
-def test_summary_pools_counts_over_time_and_entries_over_episodes():
+def test_summary_weighs_episodes_by_duration_and_pools_events():
     a = {"duration_s": 10.0, "dodges": 2, "dash_ratio": [1.0, 3.0], "los_rate": 1.0}
     b = {"duration_s": 30.0, "dodges": 6, "dash_ratio": [2.0], "los_rate": math.nan}
-    s = B.summarize([a, b])
-    assert s["dodges_per_s"] == pytest.approx(8 / 40)
-    assert s["dodges"] == pytest.approx(4.0)
+    c = {"duration_s": 30.0, "dodges": 0, "dash_ratio": [], "los_rate": 3.0}
+    s = B.summarize([a, b, c])
+    assert s["dodges_per_s"] == pytest.approx(8 / 70)
+    assert s["dodges"] == pytest.approx((2 * 10 + 6 * 30) / 70)
     assert s["dash_ratio"] == pytest.approx(2.0)  # median of 1, 3, 2
-    assert s["los_rate"] == pytest.approx(1.0)  # NaN left out
+    assert s["los_rate"] == pytest.approx((1 * 10 + 3 * 30) / 40)  # NaN left out
+    assert s["duration_s"] == pytest.approx(70 / 3)
     assert math.isnan(B.summarize([{"duration_s": 1.0, "dash_ratio": []}])["dash_ratio"])
 
 

@@ -42,6 +42,9 @@ class BehaviourConfig:
     """Horizontal speed (m/s) below which a velocity has no direction (reversals)."""
     oscillation_band: int = 2
     """Spectral bins each side of the peak that count as the oscillation's power."""
+    oscillation_min_duration: float = 4.0
+    """Episodes shorter than this (s) have no oscillation frequency (NaN): too coarse a
+    spectrum (a 1 s episode resolves 1 Hz)."""
 
 
 DEFAULT = BehaviourConfig()
@@ -226,7 +229,7 @@ def episode_metrics(
     Scalars: duration_s, in_view (share of steps visible), rear_fraction, rear_time_s,
     rear_entries, distance_mean and distance_std (of |r|, m), distance_cv (std / mean),
     los_rate (mean rad/s), dodges, cone_entries, reversals, circlings, oscillation_hz and
-    oscillation_power (of `lateral_velocity`); lists: dash_ratio, wait_ratio, dash_speed
+    oscillation_power (of `lateral_velocity`; NaN below `oscillation_min_duration`); lists: dash_ratio, wait_ratio, dash_speed
     (one per rear entry).
     """
     duration = len(visible) * dt
@@ -234,7 +237,9 @@ def episode_metrics(
     entries = rear_entries(rear, e_vel, dt, cfg)
     dist = np.linalg.norm(np.asarray(e_pos, np.float64) - np.asarray(p_pos, np.float64), axis=-1)
     quick, entered = dodges(visible, dt, cfg)
-    freq, power = oscillation(lateral_velocity(p_pos, e_pos, e_vel), dt, cfg)
+    freq, power = math.nan, math.nan
+    if duration >= cfg.oscillation_min_duration:
+        freq, power = oscillation(lateral_velocity(p_pos, e_pos, e_vel), dt, cfg)
     return {
         "duration_s": duration,
         "in_view": float(np.mean(visible)),
@@ -259,27 +264,32 @@ def episode_metrics(
 
 POOLED = ("dash_ratio", "wait_ratio", "dash_speed")
 """Per-entry lists: summarized by their median over the entries of all episodes."""
-COUNTS = ("dodges", "reversals", "rear_entries", "cone_entries")
-"""Event counts: summarized as events per second over all episodes' time together."""
+COUNTS = ("dodges", "reversals", "rear_entries", "cone_entries", "circlings")
+"""Event counts: summarized also as events per second over all episodes' time together."""
 
 
 def summarize(episodes: list[dict]) -> dict[str, float]:
-    """One number per metric over episodes: the mean of each per-episode scalar (NaNs left
-    out); for `POOLED` lists the median over all entries (NaN if none); for `COUNTS` also
+    """One number per metric over episodes: the duration-weighted mean of each per-episode
+    scalar (NaNs left out), so an episode that ended after a second (out of bounds) weighs a
+    second; for `POOLED` lists the median over all entries (NaN if none); for `COUNTS` also
     `<name>_per_s`, the events of all episodes over their summed duration."""
     if not episodes:
         raise ValueError("summarize needs at least one episode")
     out: dict[str, float] = {"episodes": len(episodes)}
-    total = sum(e["duration_s"] for e in episodes)
+    weight = np.array([e["duration_s"] for e in episodes], np.float64)
+    out["duration_s"] = float(weight.mean())
     for k in episodes[0]:
+        if k == "duration_s":
+            continue
         if k in POOLED:
             pooled = [x for e in episodes for x in e[k]]
             out[k] = float(np.median(pooled)) if pooled else math.nan
             continue
         vals = np.array([e[k] for e in episodes], np.float64)
-        out[k] = float(np.nanmean(vals)) if np.any(np.isfinite(vals)) else math.nan
+        ok = np.isfinite(vals) & (weight > 0)
+        out[k] = float(np.average(vals[ok], weights=weight[ok])) if ok.any() else math.nan
         if k in COUNTS:
-            out[f"{k}_per_s"] = float(vals.sum() / max(total, 1e-9))
+            out[f"{k}_per_s"] = float(vals.sum() / max(weight.sum(), 1e-9))
     return out
 
 
@@ -299,27 +309,34 @@ def agents(trajectory: dict, episode: int, pursuer: int, evader: int) -> dict[st
     }
 
 
+def recorded_visibility(result: dict, env) -> list[np.ndarray]:
+    """The per-step visibility state of each recorded episode of `play(..., record=k)`: the
+    first pursuer's view of the first evader (the env's nominal cone, range and occlusion)."""
+    traj = result["trajectory"]
+    half, reach = math.radians(env.cfg.fov_half_angle), env.cfg.detection_range
+    out = []
+    for e in range(len(traj["lengths"])):
+        a = agents(traj, e, 0, env.num_pursuers)
+        out.append(visibility(a["p_pos"], a["p_quat"], a["e_pos"], half, reach, a["obstacles"]))
+    return out
+
+
 def match_behaviour(result: dict, env, cfg: BehaviourConfig = DEFAULT) -> dict:
     """Behaviour of a recorded match (`play(..., record=k)`): the first pursuer against the
     first evader of each recorded episode.
 
     Returns {"episodes": per-episode metric dicts, "summary": :func:`summarize` of them plus
-    the match's mean in-FOV rate, "visible": (k,) boolean arrays, the per-step visibility
-    state (the env's nominal cone, range and occlusion), "config": `cfg` as a dict}.
+    the match's mean in-FOV rate, "visible": :func:`recorded_visibility`, "config": `cfg` as a
+    dict}.
     """
     traj = result["trajectory"]
     dt = env.cfg.sim.control_dt
-    half, reach = math.radians(env.cfg.fov_half_angle), env.cfg.detection_range
-    rows, seen = [], []
-    for e in range(len(traj["lengths"])):
+    seen = recorded_visibility(result, env)
+    rows = []
+    for e, vis in enumerate(seen):
         a = agents(traj, e, 0, env.num_pursuers)
-        vis = visibility(a["p_pos"], a["p_quat"], a["e_pos"], half, reach, a["obstacles"])
-        rows.append(
-            episode_metrics(
-                a["p_pos"], a["p_vel"], a["p_quat"], a["e_pos"], a["e_vel"], vis, dt, cfg
-            )
-        )
-        seen.append(vis)
+        p = (a["p_pos"], a["p_vel"], a["p_quat"])
+        rows.append(episode_metrics(*p, a["e_pos"], a["e_vel"], vis, dt, cfg))
     summary = summarize(rows)
     summary["in_fov_rate"] = float(np.mean(result["in_fov_rate"][: len(rows)]))
     return {"episodes": rows, "summary": summary, "visible": seen, "config": asdict(cfg)}

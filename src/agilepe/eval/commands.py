@@ -197,20 +197,45 @@ def write_replay(path: str | Path, env: PursuitEvasion, result: dict) -> Path:
     return path
 
 
+HTML_SUFFIXES = (".html", ".htm")
+
+
+def write_replay_html(path: str | Path, env: PursuitEvasion, result: dict, title: str) -> Path:
+    """The interactive replay (`agilepe.viz.html`) of a `play(..., record=k)` result."""
+    from agilepe.eval.behaviour import recorded_visibility
+    from agilepe.viz.html import recorded_episodes
+    from agilepe.viz.html import write_replay_html as write_html
+
+    dt = env.cfg.sim.control_dt
+    episodes = recorded_episodes(result, recorded_visibility(result, env), env.num_pursuers, dt)
+    return write_html(path, episodes, dt, env.cfg.arena, env.cfg.fov_half_angle, title)
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
-    """Play a few episodes and draw them (top and side views) into an image."""
+    """Play a few episodes and draw them into an image (top and side views), an interactive
+    HTML page (--html), or both."""
     if not 1 <= args.episodes <= 16:
         raise ConfigError(f"--episodes = {args.episodes}: must be in [1, 16] (one row each)")
-    out = check_out_file(args.out, "--out", tuple(REPLAY_FORMATS), args.force)
+    png = args.out if args.out is not None or args.html is None else "replay.png"
+    out = check_out_file(png, "--out", tuple(REPLAY_FORMATS), args.force) if png else None
+    page = check_out_file(args.html, "--html", HTML_SUFFIXES, args.force) if args.html else None
+    if out is not None and page is not None and out.resolve() == page.resolve():
+        raise ConfigError(f"--out and --html name the same file {out}")
     env = env_from_args(args)
     r = play_args(args, env, record=args.episodes)
-    path = write_replay(out, env, r)
-    print(f"{args.pursuer} (red) vs {args.evader} (blue): {args.episodes} episodes → {path}")
+    who = f"{args.pursuer} (red) vs {args.evader} (blue): {args.episodes} episodes"
+    if out is not None:
+        print(f"{who} → {write_replay(out, env, r)}")
+    if page is not None:
+        path = write_replay_html(page, env, r, f"{args.pursuer} vs {args.evader}")
+        print(f"{who} → {path} (interactive; opens offline in a browser)")
     return 0
 
 
 def add_commands(sub) -> None:
-    """Register `list-opponents`, `eval` and `replay` on the `agilepe` sub-parser."""
+    """Register `list-opponents`, `eval`, `replay` and `behaviours` on the `agilepe`
+    sub-parser."""
+    from agilepe.eval.behaviour_commands import add_command as add_behaviours
     from agilepe.rl.run import SPEC_HELP
 
     p = sub.add_parser("list-opponents", help="list the scripted pursuers and evaders")
@@ -261,9 +286,16 @@ def add_commands(sub) -> None:
     match_options(p, "episodes to draw, one row each, in [1, 16] (default 3)")
     p.add_argument(
         "--out",
-        default="replay.png",
-        help=f"image file, {', '.join(REPLAY_FORMATS)} (default replay.png); never replaced "
-        "without --force",
+        help=f"image file, {', '.join(REPLAY_FORMATS)} (default replay.png, or none when "
+        "--html is given); never replaced without --force",
     )
-    p.add_argument("--force", action="store_true", help="replace an existing --out file")
+    p.add_argument(
+        "--html",
+        metavar="PATH",
+        help="also (or, without --out, only) write an interactive 3-D replay: one "
+        "self-contained .html file, every episode selectable (default: none)",
+    )
+    p.add_argument("--force", action="store_true", help="replace existing --out / --html files")
     p.set_defaults(func=cmd_replay, episodes=3)
+
+    add_behaviours(sub)
