@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-slow lint format bench bench-learn bench-league lock clean
+.PHONY: demo test test-slow browser lint format bench bench-learn bench-league lock clean
 
 $(STAMP): pyproject.toml requirements.lock
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "AgilePE needs Python >= 3.11 (found " + sys.version.split()[0] + ")")'
@@ -16,8 +16,18 @@ $(STAMP): pyproject.toml requirements.lock
 demo: $(STAMP)  ## the main job on its built-in default
 	$(VENV)/bin/agilepe demo
 
-test: $(STAMP)  ## the test suite, without the slow learning runs
+test: $(STAMP) browser  ## the test suite, without the slow learning runs
 	$(PY) -m pytest -m "not slow" -q
+
+# Headless Chromium for tests/test_replay_html.py, from the Debian packages. Nothing to do when
+# one is installed; without apt-get (or root) it says so and the browser test skips: never fails.
+browser:
+	@command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || \
+	{ command -v apt-get >/dev/null 2>&1 && [ "$$(id -u)" = 0 ] && \
+	  echo "browser: installing chromium (apt-get)" && \
+	  DEBIAN_FRONTEND=noninteractive apt-get update -qq >/dev/null && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium fonts-liberation >/dev/null; } || \
+	echo "browser: no Chromium (apt-get install -y chromium); the headless-browser test will skip"
 
 test-slow: $(STAMP)  ## only the slow learning runs
 	$(PY) -m pytest -m slow -q

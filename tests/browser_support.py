@@ -137,7 +137,9 @@ class Browser:
             self.events.append(json.loads(self.ws.recv()))
 
     def open(self, path: str | os.PathLike) -> None:
-        """Load a local file and wait for its load event."""
+        """Load a local file and wait for its load event (earlier pages' events are dropped)."""
+        self._drain()
+        self.events.clear()
         self.send("Page.navigate", url=Path(path).resolve().as_uri())
         self.wait_for("Page.loadEventFired")
 

@@ -219,8 +219,6 @@ def cmd_replay(args: argparse.Namespace) -> int:
     png = args.out if args.out is not None or args.html is None else "replay.png"
     out = check_out_file(png, "--out", tuple(REPLAY_FORMATS), args.force) if png else None
     page = check_out_file(args.html, "--html", HTML_SUFFIXES, args.force) if args.html else None
-    if out is not None and page is not None and out.resolve() == page.resolve():
-        raise ConfigError(f"--out and --html name the same file {out}")
     env = env_from_args(args)
     r = play_args(args, env, record=args.episodes)
     who = f"{args.pursuer} (red) vs {args.evader} (blue): {args.episodes} episodes"

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import plotly.graph_objects as go
+from plotly.io.json import to_json_plotly
 from plotly.offline import get_plotlyjs
 
 from agilepe.viz.casestudy import cone_triangles
@@ -55,29 +56,33 @@ def _arena_lines(arena) -> go.Scatter3d:
     )  # fmt: skip
 
 
-def _moving(pos_t, quat_p, seen: bool, num_pursuers: int, half: float) -> list:
-    """The animated traces of one frame: FOV cone, drones, line of sight."""
+def _xyz(points) -> dict:
+    """x, y, z lists of (N, 3) points, to the millimetre (the page stays small)."""
+    p = np.round(np.asarray(points, np.float64), 3)
+    return {"x": p[:, 0].tolist(), "y": p[:, 1].tolist(), "z": p[:, 2].tolist()}
+
+
+def _moving(pos_t, quat_p, seen: bool, num_pursuers: int, half: float) -> list[dict]:
+    """The animated traces of one frame, as plain plotly specs: FOV cone, drones, LOS."""
     A = pos_t.shape[0]
     colors = [PURSUER] * num_pursuers + [SEEN if seen else EVADER] * (A - num_pursuers)
-    los = np.stack([pos_t[0], pos_t[num_pursuers]])
+    cone = _cone_mesh(pos_t[0], _body_x(quat_p), half)
     return [
-        go.Mesh3d(**_cone_mesh(pos_t[0], _body_x(quat_p), half)),
-        go.Scatter3d(
-            x=pos_t[:, 0], y=pos_t[:, 1], z=pos_t[:, 2], mode="markers",
-            marker=dict(size=7, color=colors, line=dict(color="black", width=1)),
-        ),
-        go.Scatter3d(
-            x=los[:, 0], y=los[:, 1], z=los[:, 2], mode="lines",
-            line=dict(color=SEEN if seen else HIDDEN, width=5 if seen else 2),
-        ),
+        {"type": "mesh3d", **_xyz(np.stack([cone["x"], cone["y"], cone["z"]], -1))},
+        {"type": "scatter3d", **_xyz(pos_t), "mode": "markers",
+         "marker": {"size": 7, "color": colors, "line": {"color": "black", "width": 1}}},
+        {"type": "scatter3d", **_xyz([pos_t[0], pos_t[num_pursuers]]), "mode": "lines",
+         "line": {"color": SEEN if seen else HIDDEN, "width": 5 if seen else 2}},
     ]  # fmt: skip
 
 
-def episode_figure(
+def episode_spec(
     episode: dict, dt: float, arena: Sequence[float], fov_half_angle_deg: float
-) -> go.Figure:
-    """The animated figure of one episode {title, pos (T, A, 3), quat (T, A, 4), visible (T,),
-    num_pursuers}; `dt` is the control step (s)."""
+) -> dict:
+    """The plotly figure (as its JSON-able spec: data, layout, frames) of one episode
+    {title, pos (T, A, 3), quat (T, A, 4), visible (T,), num_pursuers}; `dt` is the control
+    step (s). Frames are plain dicts: plotly.py's validation of hundreds of frame objects
+    cost seconds, for nothing plotly.js does not check itself."""
     pos = np.asarray(episode["pos"], np.float32)
     quat = np.asarray(episode["quat"], np.float32)
     vis = np.asarray(episode["visible"], bool)
@@ -116,12 +121,12 @@ def episode_figure(
     first[1].update(name="drones", showlegend=False)
     first[2].update(name="line of sight", showlegend=False, hoverinfo="skip")
     frames = [
-        go.Frame(
-            name=str(t),
-            data=_moving(pos[t], quat[t, 0], bool(vis[t]), n, half),
-            traces=[k, k + 1, k + 2],
-            layout=dict(title=dict(text=label(t))),
-        )
+        {
+            "name": str(t),
+            "data": _moving(pos[t], quat[t, 0], bool(vis[t]), n, half),
+            "traces": [k, k + 1, k + 2],
+            "layout": {"title": {"text": label(t)}},
+        }
         for t in steps
     ]
     ms = int(round(stride * dt * 1000))
@@ -136,7 +141,7 @@ def episode_figure(
         dict(label="❚❚ pause", method="animate", args=[[None], still]),
     ]
     sx, sy, sz = (float(v) for v in arena)
-    fig = go.Figure(data=static + first, frames=frames)
+    fig = go.Figure(data=static)
     fig.update_layout(
         title=dict(text=label(0)),
         height=720,
@@ -152,7 +157,10 @@ def episode_figure(
         updatemenus=[dict(type="buttons", direction="left", x=0.0, y=0.0, buttons=buttons)],
         sliders=[slider],
     )
-    return fig
+    spec = fig.to_plotly_json()
+    spec["data"] = [*spec["data"], *first]
+    spec["frames"] = frames
+    return spec
 
 
 PAGE = """<!DOCTYPE html>
@@ -195,7 +203,7 @@ def replay_html(
     fov_half_angle_deg: float = 45.0,
     title: str = "AgilePE replay",
 ) -> str:
-    """The HTML text of a page with one animated figure per episode (:func:`episode_figure`)
+    """The HTML text of a page with one animated figure per episode (:func:`episode_spec`)
     and a drop-down to choose among them; plotly's JavaScript is embedded, once."""
     if not episodes:
         raise ValueError("replay_html needs at least one episode")
@@ -203,7 +211,7 @@ def replay_html(
         raise ValueError(f"dt = {dt} must be positive")
     parts, options = [], []
     for i, ep in enumerate(episodes):
-        spec = episode_figure(ep, dt, arena, fov_half_angle_deg).to_json()
+        spec = to_json_plotly(episode_spec(ep, dt, arena, fov_half_angle_deg))
         spec = spec.replace("</", "<\\/")  # JSON inside <script>: never close the element
         shown = " shown" if i == 0 else ""
         parts.append(
