@@ -17,6 +17,7 @@ from agilepe.env import PursuitEvasion
 from agilepe.eval import tactics
 from agilepe.eval.casestudy import LEARNED, final_policies, pairings
 from agilepe.policies import normalize as N
+from agilepe.policies import resolve
 from agilepe.policies.networks import init_actor
 from agilepe.rl import checkpoint as C
 from agilepe.rl.config_train import load_config
@@ -82,7 +83,9 @@ def test_rules_decide_on_the_stated_thresholds():
 
 
 def test_pairings_cover_each_learned_role_and_the_baseline():
-    both = pairings({"pursuer": 0, "evader": 0}, ["scripted:tracker", "scripted:pn"], ["scripted:spin"])
+    both = pairings(
+        {"pursuer": 0, "evader": 0}, ["scripted:tracker", "scripted:pn"], ["scripted:spin"]
+    )
     assert both == [
         ("scripted:tracker", LEARNED),
         ("scripted:pn", LEARNED),
@@ -91,7 +94,11 @@ def test_pairings_cover_each_learned_role_and_the_baseline():
         (LEARNED, LEARNED),
     ]  # fmt: skip
     assert pairings({"evader": 0}, ["scripted:tracker"], []) == [("scripted:tracker", LEARNED)]
-    assert len(pairings({"pursuer": 0})) == 12  # 6 scripted evaders, each with the baseline
+    alone = pairings({"pursuer": 0})  # every scripted evader, each also against the baseline
+    assert len(alone) == 12 and (LEARNED, "scripted:spin") in alone
+    assert ("scripted:pn", "scripted:hover") in alone
+    roles = {resolve(s).role for pair in alone for s in pair if s != LEARNED}
+    assert roles == {"pursuer", "evader"}  # every scripted name resolves
 
 
 def test_cone_mantle_opens_at_the_half_angle():

@@ -1,4 +1,5 @@
-"""`agilepe demo` end to end on a tiny budget: a PFSP league, its report, heatmap and replay."""
+"""`agilepe demo` end to end on a tiny budget: a PFSP league, its report, heatmap, replays and
+case studies."""
 
 from __future__ import annotations
 
@@ -33,6 +34,9 @@ def test_demo_runs_a_pfsp_league_reports_and_reruns(tmp_path, capsys):
     assert "| iter2 |" in text and "| refined |" in text and "Nash value" in text
     assert (out / "payoff.png").stat().st_size > 10_000
     assert (out / "replay.png").stat().st_size > 10_000
+    assert (out / "casestudy.png").stat().st_size > 20_000
+    assert (out / "replay.html").stat().st_size > 3_000_000  # plotly.js embedded
+    assert f"interactive 3-D replay: {out / 'replay.html'}" in text
     assert (out / "report.md").exists()
     assert main(["demo", "--out", str(out), "--episodes", "4", "--json", "--quiet"]) == 0
     captured = capsys.readouterr()
@@ -40,6 +44,7 @@ def test_demo_runs_a_pfsp_league_reports_and_reruns(tmp_path, capsys):
     result = json.loads(captured.out)
     # iter0-2, the refined finals, and the scripted pursuer
     assert result["rounds"] == 2 and len(result["crosseval"]["rows"]) == 5
+    assert result["casestudy"] == str(out / "casestudy.png")
 
 
 def test_demo_refuses_a_directory_that_holds_something_else(tmp_path, capsys):

@@ -107,7 +107,9 @@ def test_page_plays_in_a_headless_browser(pages, browser):
         "[0, 1].map(i => document.getElementById('plot-' + i).offsetParent !== null)"
     )
     assert shown == [False, True]
-    assert "episode 1" in browser.evaluate("document.getElementById('plot-1')._fullLayout.title.text")
+    assert "episode 1" in browser.evaluate(
+        "document.getElementById('plot-1')._fullLayout.title.text"
+    )
     assert browser.errors() == []
 
     # The screenshot shows a drawn 3-D scene: the plot area is not blank, and both drones'

@@ -5,8 +5,9 @@ a warm-up of both roles against the scripted opponents under the online curricul
 PFSP rounds. It then prints the per-iteration table against the scripted opponents (the
 paper's Table), cross-evaluates every archived pursuer against every archived evader plus the
 scripted row and column (the paper's payoff figure, with the meta-game's Nash value), and draws
-a replay of the final pursuer against the final evader. Run it again and it continues an
-unfinished league, or re-evaluates a finished one.
+a replay of the final pursuer against the final evader (an image and an interactive HTML page)
+and the case-study figure (`CASE_EPISODES` episodes per pairing). Run it again and it continues
+an unfinished league, or re-evaluates a finished one.
 """
 
 from __future__ import annotations
@@ -33,6 +34,29 @@ DEMO_SETS = [
 ]
 """The demo's budget over the quick league preset: a warm-up of up to 6 M frames per role (the
 preset's 4 M-frame curriculum), then 3 PFSP rounds of 0.5 to 1 M frames per role."""
+CASE_EPISODES = 3
+"""Episodes per pairing of the replays and the case-study figure (each pairing compiles one
+match, about 6 s on a 2-core CPU; the episodes themselves are cheap)."""
+
+
+def write_case_studies(out: Path, env, pools: dict, result: dict, seed: int) -> list[Path]:
+    """The final pursuer vs the final evader (`result`, recorded) as an HTML replay, and the
+    paper's three case studies as one figure; returns their paths."""
+    from agilepe.eval.casestudy import CASES, LEARNED, Side, case_episodes, measure, measured
+    from agilepe.eval.commands import write_replay_html
+    from agilepe.viz.casestudy import plot_casestudy
+
+    sides = {}
+    for role, (policy, pool) in pools.items():
+        sides[role] = Side(policy, pool.member_params(pool.size - 1), f"final {role}")
+    scripted = [pair for pair, _ in CASES if pair != (LEARNED, LEARNED)]
+    rows = measure(env, sides, scripted, CASE_EPISODES, seed)
+    rows.append(measured((LEARNED, LEARNED), result, env))
+    cases = case_episodes(rows, env)
+    dt, cfg = env.cfg.sim.control_dt, env.cfg
+    figure = plot_casestudy(out / "casestudy.png", cases, dt, cfg.arena, cfg.fov_half_angle)
+    page = write_replay_html(out / "replay.html", env, result, "final pursuer vs final evader")
+    return [figure, page]
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -90,16 +114,18 @@ def cmd_demo(args: argparse.Namespace) -> int:
         pp,
         ep,
         jax.random.PRNGKey(args.seed + 1),
-        3,
+        CASE_EPISODES,
         pursuer_params=ppool.member_params(ppool.size - 1),
         evader_params=epool.member_params(epool.size - 1),
         env_params=params,
-        record=3,
+        record=CASE_EPISODES,
     )
     write_replay(replay, env, r)
+    figure, page = write_case_studies(out, env, pools, r, args.seed + 1)
     (out / "report.md").write_text(report + "\n")
     if args.json:
-        print(json.dumps({"run": str(out), "rounds": cfg.rounds, "crosseval": cross}))
+        files = {"casestudy": str(figure), "replay_html": str(page)}
+        print(json.dumps({"run": str(out), "rounds": cfg.rounds, "crosseval": cross, **files}))
         return 0
     n = cross["nash"]
     frames = run.sides["pursuer"].frames
@@ -118,6 +144,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         f"{', '.join(n['pursuer_support'])}; evader support {', '.join(n['evader_support'])})"
     )
     print(f"\nheatmap: {files[-1]}   replay: {replay}   report: {out}/report.md")
+    print(f"case studies: {figure}   interactive 3-D replay: {page}")
     print(f"logs: {out}/metrics.jsonl, TensorBoard: {out}/tb")
     return 0
 

@@ -140,8 +140,6 @@ def cmd_behaviours(args: argparse.Namespace) -> int:
         from agilepe.viz.casestudy import plot_casestudy
 
         cases = case_episodes(rows, env)
-        for c in cases:
-            c["subtitle"] = f"episode {c['episode']} (median in-FOV {c['in_fov_rate']:.2f}), top view"
         dt = env.cfg.sim.control_dt
         files.append(str(plot_casestudy(figure, cases, dt, env.cfg.arena, env.cfg.fov_half_angle)))
     learned = {role: s.label for role, s in sides.items()}

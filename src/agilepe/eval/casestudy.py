@@ -81,8 +81,8 @@ def pairings(
     """(pursuer, evader) pairs to measure: each learned role against every scripted opponent
     of the other role (`pursuers` / `evaders` restrict them; scripted names), learned vs
     learned, and the standoff rule's baseline (`tactics.BASELINE` against each evader)."""
-    pursuers = [f"scripted:{n}" for n in names("pursuer")] if pursuers is None else pursuers
-    evaders = [f"scripted:{n}" for n in names("evader")] if evaders is None else evaders
+    pursuers = names("pursuer") if pursuers is None else pursuers
+    evaders = names("evader") if evaders is None else evaders
     out = []
     if "evader" in sides:
         out += [(p, LEARNED) for p in pursuers]
@@ -142,23 +142,27 @@ def measure(
         if progress is not None:
             progress(f"{pair[0]} vs {pair[1]}")
         result = play_pairing(env, sides, pair, episodes, seed, randomization)
-        behaviour = B.match_behaviour(result, env)
-        rows.append(
-            {
-                "pursuer": pair[0],
-                "evader": pair[1],
-                "result": result,
-                "behaviour": behaviour,
-                "summary": behaviour["summary"],
-            }
-        )
+        rows.append(measured(pair, result, env))
     return rows
+
+
+def measured(pair: tuple[str, str], result: dict, env: PursuitEvasion) -> dict:
+    """The row :func:`measure` makes of a pair's recorded match (one played elsewhere)."""
+    behaviour = B.match_behaviour(result, env)
+    return {
+        "pursuer": pair[0],
+        "evader": pair[1],
+        "result": result,
+        "behaviour": behaviour,
+        "summary": behaviour["summary"],
+    }
 
 
 def case_episodes(rows: list[dict], env: PursuitEvasion) -> list[dict]:
     """The case-study episode of each of the paper's pairings (`CASES`) among `rows`: its
-    median episode by in-FOV rate, as {title, episode, pos, vel, quat, visible, obstacles,
-    in_fov_rate, summary} (arrays cut to the episode's length)."""
+    median episode by in-FOV rate, as {title, subtitle, episode, pos, vel, quat, visible,
+    obstacles, in_fov_rate, summary} (arrays cut to the episode's length), what
+    :func:`agilepe.viz.casestudy.casestudy_figure` draws."""
     by_pair = {(r["pursuer"], r["evader"]): r for r in rows}
     out = []
     for pair, title in CASES:
@@ -172,6 +176,7 @@ def case_episodes(rows: list[dict], env: PursuitEvasion) -> list[dict]:
         out.append(
             {
                 "title": title,
+                "subtitle": f"episode {e} (median in-FOV {res['in_fov_rate'][e]:.2f}), top view",
                 "episode": e,
                 **{k: np.asarray(traj[k][e, :n]) for k in ("pos", "vel", "quat")},
                 "visible": row["behaviour"]["visible"][e],

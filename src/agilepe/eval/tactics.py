@@ -92,9 +92,7 @@ def _reversal(s: dict, base: dict | None) -> tuple[bool, str]:
 
 
 def _oscillation(s: dict, base: dict | None) -> tuple[bool, str]:
-    ok = _ge(s["oscillation_power"], OSCILLATION_POWER) and _ge(
-        s["oscillation_hz"], OSCILLATION_HZ
-    )
+    ok = _ge(s["oscillation_power"], OSCILLATION_POWER) and _ge(s["oscillation_hz"], OSCILLATION_HZ)
     return ok, (
         f"lateral velocity peak at {_num(s['oscillation_hz'])} Hz (≥ {OSCILLATION_HZ:g}) with "
         f"{_pct(s['oscillation_power'])} of its power (≥ {_pct(OSCILLATION_POWER)})"

@@ -45,8 +45,7 @@ def cone_triangles(apex, axis, half_angle: float, length: float = CONE_LENGTH, n
     a = min(half_angle, math.radians(89.0))
     theta = np.linspace(0.0, 2 * math.pi, n + 1)
     ring = apex + length * (
-        math.cos(a) * axis
-        + math.sin(a) * (np.cos(theta)[:, None] * u + np.sin(theta)[:, None] * w)
+        math.cos(a) * axis + math.sin(a) * (np.cos(theta)[:, None] * u + np.sin(theta)[:, None] * w)
     )
     return np.stack([np.broadcast_to(apex, (n, 3)), ring[:-1], ring[1:]], axis=1)
 

@@ -258,4 +258,3 @@ def recorded_episodes(result: dict, visible: Sequence, num_pursuers: int, dt: fl
             }
         )
     return out
-
