@@ -219,5 +219,7 @@ def test_visibility_from_the_recording_matches_the_env(recorded):
         assert abs(out["visible"][e].mean() - r["in_fov_rate"][e]) <= 1.0 / env.cfg.episode_steps
     s = out["summary"]
     assert s["episodes"] == 4 and s["in_fov_rate"] == pytest.approx(r["in_fov_rate"].mean())
+    assert s["out_of_bounds"] == pytest.approx(r["out_of_bounds"].mean())
+    assert s["duration_s"] == pytest.approx(r["length"].mean() * env.cfg.sim.control_dt)
     assert 0.2 < s["distance_mean"] < 8.0 and s["los_rate"] >= 0.0
     assert all(len(v) == n for v, n in zip(out["visible"], r["trajectory"]["lengths"]))

@@ -44,6 +44,13 @@ def test_the_page_is_one_self_contained_file(pages):
     assert text.count("<option value=") == 2 and "episode-select" in text
 
 
+def test_html_alone_draws_no_image(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["replay", *MATCH, "--html", "only.html"]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["only.html"]
+    assert "only.html (interactive" in capsys.readouterr().out
+
+
 def test_replay_html_refuses_bad_or_existing_files(pages, tmp_path, capsys):
     html, _ = pages
     assert main(["replay", *MATCH, "--html", str(html)]) == 2

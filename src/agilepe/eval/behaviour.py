@@ -326,7 +326,7 @@ def match_behaviour(result: dict, env, cfg: BehaviourConfig = DEFAULT) -> dict:
     first evader of each recorded episode.
 
     Returns {"episodes": per-episode metric dicts, "summary": :func:`summarize` of them plus
-    the match's mean in-FOV rate, "visible": :func:`recorded_visibility`, "config": `cfg` as a
+    the match's mean in-FOV rate and out-of-bounds share, "visible": :func:`recorded_visibility`, "config": `cfg` as a
     dict}.
     """
     traj = result["trajectory"]
@@ -338,7 +338,8 @@ def match_behaviour(result: dict, env, cfg: BehaviourConfig = DEFAULT) -> dict:
         p = (a["p_pos"], a["p_vel"], a["p_quat"])
         rows.append(episode_metrics(*p, a["e_pos"], a["e_vel"], vis, dt, cfg))
     summary = summarize(rows)
-    summary["in_fov_rate"] = float(np.mean(result["in_fov_rate"][: len(rows)]))
+    for k in ("in_fov_rate", "out_of_bounds"):  # the match's own results, for context
+        summary[k] = float(np.mean(result[k][: len(rows)]))
     return {"episodes": rows, "summary": summary, "visible": seen, "config": asdict(cfg)}
 
 

@@ -16,6 +16,8 @@ MAX_EPISODES = 1024
 """Most episodes per pairing (every one is recorded in memory)."""
 COLUMNS = (
     ("in-FOV", "in_fov_rate", "{:.2f}"),
+    ("oob %", "out_of_bounds", "pct"),
+    ("ep s", "duration_s", "{:.1f}"),
     ("rear %", "rear_fraction", "pct"),
     ("dash ×", "dash_ratio", "{:.2f}"),
     ("wait ×", "wait_ratio", "{:.2f}"),

@@ -216,7 +216,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     HTML page (--html), or both."""
     if not 1 <= args.episodes <= 16:
         raise ConfigError(f"--episodes = {args.episodes}: must be in [1, 16] (one row each)")
-    png = args.out if args.out is not None or args.html is None else "replay.png"
+    png = args.out if args.out is not None else None if args.html else "replay.png"
     out = check_out_file(png, "--out", tuple(REPLAY_FORMATS), args.force) if png else None
     page = check_out_file(args.html, "--html", HTML_SUFFIXES, args.force) if args.html else None
     env = env_from_args(args)
