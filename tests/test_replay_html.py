@@ -27,6 +27,7 @@ def pages(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def browser():
+    pytest.importorskip("websocket", reason="websocket-client (requirements.lock) drives Chromium")
     binary = find_chromium()
     if binary is None:
         pytest.skip(f"no Chromium for the headless-browser test: {INSTALL_HINT}")

@@ -6,7 +6,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 
 from agilepe.cli_support import check_out_file
 from agilepe.cli_support import seed as seed_type
@@ -175,7 +174,7 @@ def cmd_behaviours(args: argparse.Namespace) -> int:
     print("\n".join(verdict_lines(found)))
     print("not measured: baiting, counter-pursuit (no definition in the paper to measure)")
     if files:
-        print(f"\ncase-study figure (median episode by in-FOV rate): {files[0]}", file=sys.stdout)
+        print(f"\ncase-study figure (median episode by in-FOV rate): {files[0]}")
     return 0
 
 
