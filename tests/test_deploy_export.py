@@ -194,7 +194,7 @@ def test_export_command(tiny_run, tmp_path, capsys):
 @pytest.mark.parametrize(
     "args,needle",
     [
-        (["export", "/nonexistent/run", "--out", "{tmp}/x.onnx"], "no such run"),
+        (["export", "/nonexistent/run", "--out", "{tmp}/x.onnx"], "no such directory"),
         (["export", "{run}", "--role", "evader", "--out", "{tmp}/e.onnx"], "no evader"),
         (["export", "{run}", "--out", "/nonexistent/dir/p.onnx"], "not a directory"),
     ],

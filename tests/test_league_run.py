@@ -346,3 +346,31 @@ def test_the_refinement_ramps_smoothness_under_its_noise_after_the_last_round(tm
     )
     off.sides, off.round = run.sides, cfg.rounds
     assert off.done and not off.refining
+
+
+def test_export_names_a_league_member(fsp_run, tmp_path, capsys):
+    """`agilepe export L@pursuer:iter1` writes that member: its ONNX actions are the JAX
+    policy's, and the metadata names the member."""
+    from agilepe.cli import main
+    from agilepe.deploy.export import max_abs
+    from agilepe.deploy.policy import OnnxPolicy
+    from agilepe.rl.run import load_spec
+
+    _, path = fsp_run
+    out = tmp_path / "p1.onnx"
+    spec = f"{path}@pursuer:iter1"
+    assert main(["export", spec, "--role", "pursuer", "--out", str(out)]) == 0
+    onnx_policy = OnnxPolicy(out)
+    assert onnx_policy.info.checkpoint == "iter1" and onnx_policy.info.source_run == spec
+    policy, params, cfg = load_spec(spec, "pursuer")
+    env = PursuitEvasion(cfg.env)
+    from agilepe.env import batch_reset
+    from agilepe.policies.learned import action_offset
+    from agilepe.sim.commands import clip_action
+
+    obs = np.asarray(batch_reset(env, jax.random.PRNGKey(3), 8)[0][:, 0], np.float32)
+    raw = policy.forward(params, jnp.asarray(obs), jax.random.PRNGKey(0)) + action_offset(env)
+    got, _ = onnx_policy(obs)
+    assert max_abs(got, np.asarray(clip_action(raw))) <= 1e-5
+    assert main(["export", f"{path}@pursuer:iter9", "--out", str(tmp_path / "x.onnx")]) == 2
+    assert "no pursuer member 'iter9'" in capsys.readouterr().err

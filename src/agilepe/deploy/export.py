@@ -204,36 +204,53 @@ def export_policy(
 
 
 def export_run(run: str | Path, role: str, out: str | Path, force: bool = False) -> Path:
-    """Export `role` of a training run (or one of its checkpoint files) to `out`."""
-    from agilepe.rl import checkpoint as C
-    from agilepe.rl.run import load_learned
+    """Export `role` of a learned policy to `out`: a run (its latest checkpoint), RUN@CHECKPOINT,
+    a .ckpt file, a league (its newest member) or a league member L@ROLE:MEMBER."""
+    from agilepe.config import ConfigError
+    from agilepe.rl.run import load_spec
 
     out = Path(out)
     if out.exists() and not force:
         raise ExportError(f"{out} exists; pass --force to overwrite it")
     if not out.parent.is_dir():
         raise ExportError(f"{out.parent} is not a directory")
-    run = Path(run)
-    if not run.exists():
-        raise ExportError(f"{run}: no such run directory or checkpoint file")
-    ckpt = run if run.is_file() else C.latest(run)
-    if ckpt is None:
-        raise ExportError(f"{run} holds no checkpoint (train it first: agilepe train --out {run})")
-    policy, params, cfg = load_learned(ckpt, role, deterministic=True)
+    spec = str(run)
+    if spec.startswith("scripted:"):
+        raise ExportError(f"{spec}: a scripted policy has no network to export; name a run")
+    try:
+        policy, params, cfg = load_spec(spec, role, deterministic=True, flag="RUN")
+    except ConfigError as e:
+        raise ExportError(str(e)) from None
     model = export_policy(
         params,
         cfg.net,
         cfg.ppo,
         cfg.env,
         role,
-        source=str(run),
+        source=spec,
         cfg_hash=config_hash(cfg),
-        checkpoint=ckpt.name,
+        checkpoint=_checkpoint_name(spec, policy.label),
     )
     tmp = out.with_name(f".{out.name}.tmp")
     onnx.save(model, tmp)
     tmp.replace(out)
     return out
+
+
+def _checkpoint_name(spec: str, label: str) -> str:
+    """What the metadata calls the checkpoint: the file, the run's latest, or the member."""
+    from agilepe.rl import checkpoint as C
+    from agilepe.rl.run import split_spec
+
+    path, selector = split_spec(spec)
+    if path.is_file():
+        return path.name
+    if (path / "league.yaml").is_file():
+        return label.rpartition("@")[2].partition(":")[2]
+    if selector is not None:
+        return f"{selector.removesuffix('.ckpt')}.ckpt"
+    latest = C.latest(path)
+    return latest.name if latest is not None else "latest"
 
 
 def _numpy_tree(tree):
