@@ -192,6 +192,8 @@ def test_package_import_graph_is_layered():
     for low in ("sim", "env", "control", "policies"):
         assert not graph[low] & {"rl", "league", "eval", "viz"}, (low, graph[low])
     assert "league" not in graph["eval"] and "league" not in graph["rl"]
+    # Independent plants fly policies through the deployment runtime, never the RL internals.
+    assert not graph["transfer"] & {"rl", "league", "eval", "viz"}, graph["transfer"]
 
 
 def test_population_draws_a_member_per_arena_and_holds_it_for_the_episode(env):

@@ -30,6 +30,7 @@ from agilepe.deploy.safety import SafetyConfig
 from agilepe.env import PursuitEvasion, arena
 from agilepe.transfer.mujoco_plant import MujocoPlant
 from agilepe.transfer.params import PlantConfig
+from agilepe.transfer.score import Batch, pad
 from agilepe.transfer.vehicle import Mocap, PlantVehicle
 
 HANDOVER = 0.2
@@ -209,3 +210,38 @@ def _events(runtimes, vehicles, handover: float) -> list[str]:
     for k, v in enumerate(vehicles):
         out += [f"{t - handover:+.3f} s vehicle {k}: {what}" for t, what in v.events]
     return out
+
+
+def fly_batch(
+    policies: list,
+    start_pos: np.ndarray,
+    start_yaw: np.ndarray,
+    obstacles: np.ndarray,
+    plant_cfg: PlantConfig | None = None,
+    seed: int = 0,
+    progress=None,
+) -> tuple[Batch, list[FlightRecord]]:
+    """Episodes from starts (E, A, 3), (E, A), (E, K, 4), one `fly` each (seed + e), as a
+    padded `Batch` for `transfer.score`; `progress(e)` is called after each."""
+    env = PursuitEvasion(policies[0].info.env_config)
+    horizon = env.cfg.episode_steps
+    rows: dict[str, list] = {"pos": [], "quat": [], "action": [], "length": [], "stopped": []}
+    records = []
+    for e in range(len(start_pos)):
+        rec = fly(policies, start_pos[e], start_yaw[e], obstacles[e], plant_cfg, seed + e)
+        p, q, act = pad(rec.pos, rec.quat, rec.action, horizon)
+        for k, v in (("pos", p), ("quat", q), ("action", act), ("length", rec.steps)):
+            rows[k].append(v)
+        rows["stopped"].append(rec.stopped)
+        records.append(rec)
+        if progress is not None:
+            progress(e)
+    batch = Batch(
+        pos=np.stack(rows["pos"]),
+        quat=np.stack(rows["quat"]),
+        action=np.stack(rows["action"]),
+        length=np.asarray(rows["length"]),
+        obstacles=np.asarray(obstacles),
+        stopped=np.stack(rows["stopped"]),
+    )
+    return batch, records

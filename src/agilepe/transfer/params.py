@@ -151,9 +151,11 @@ class RateControlConfig(Validated):
     since PX4 v1.9, PX4-Autopilot PR #11950)."""
     dgyro_cutoff: float = bounded(30.0, 1.0, 1000.0)
     """Low-pass cutoff (Hz) of the angular acceleration the D term uses: IMU_DGYRO_CUTOFF."""
-    gyro_noise: float = bounded(0.003, 0.0, 1.0)
-    """White gyro noise σ per sample (rad/s); ours, of the order of a MEMS gyro's (0.01 °/s/√Hz)
-    at the rate-loop bandwidth."""
+    gyro_noise: float = bounded(0.002, 0.0, 1.0)
+    """White gyro noise σ per sample (rad/s); ours: twice a current MEMS gyro's white noise at
+    this sample rate (ICM-42688-P class, 2.8 m°/s/√Hz ≈ 1 mrad/s), for frame vibration. The
+    motors' asymmetric time constants rectify it into a small thrust excess (about 0.2 % of
+    hover at this level), which a closed loop takes out."""
 
 
 @dataclass(frozen=True)

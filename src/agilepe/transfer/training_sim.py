@@ -30,7 +30,11 @@ def initial_states(
     if episodes < 1:
         raise ValueError(f"episodes = {episodes} must be ≥ 1")
     params = env.default_params() if params is None else params
-    keys = jax.random.split(key, episodes)
+    return _reset(env, jax.random.split(key, episodes), params)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _reset(env: PursuitEvasion, keys: Array, params: EnvParams) -> EnvState:
     return jax.vmap(lambda k: env.reset(k, params)[1])(keys)
 
 
