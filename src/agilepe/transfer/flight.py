@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import jax
@@ -74,7 +75,7 @@ class FlightRecord:
         return len(self.action)
 
 
-def safety_like_env(env_cfg) -> SafetyConfig:
+def safety_like_env() -> SafetyConfig:
     """The safety layer set to the environment's rules: fence at the walls, no tilt limit.
 
     The stopping point still leads the position by v·|v| / 200 (the largest braking the
@@ -127,7 +128,7 @@ def fly(
                 preflight_stream=0.1,
                 obstacles=tuple(tuple(c) for c in cyl),
                 mocap=MocapConfig(bodies=tuple(bodies)),
-                safety=safety_like_env(env.cfg),
+                safety=safety_like_env(),
             ),
             mocap.feed(),
             vehicles[k],
@@ -194,14 +195,14 @@ def _terminal(env: PursuitEvasion, pos: np.ndarray, cyl: np.ndarray) -> bool:
 
 
 @functools.partial(jax.jit, static_argnums=0)
-def _left(env: PursuitEvasion, pos, cyl):
+def _left(env: PursuitEvasion, pos: jax.Array, cyl: jax.Array) -> jax.Array:
     """Per agent: out of the arena or inside an obstacle (the environment's own test)."""
     return arena.out_of_bounds(pos, env.cfg) | arena.inside_obstacle(
         pos, cyl.reshape(-1, 4), env.cfg.drone_radius
     )
 
 
-def _events(runtimes, vehicles, handover: float) -> list[str]:
+def _events(runtimes: list[Runtime], vehicles: list[PlantVehicle], handover: float) -> list[str]:
     out = []
     for k, rt in enumerate(runtimes):
         out += [
@@ -219,7 +220,7 @@ def fly_batch(
     obstacles: np.ndarray,
     plant_cfg: PlantConfig | None = None,
     seed: int = 0,
-    progress=None,
+    progress: Callable[[int], None] | None = None,
 ) -> tuple[Batch, list[FlightRecord]]:
     """Episodes from starts (E, A, 3), (E, A), (E, K, 4), one `fly` each (seed + e), as a
     padded `Batch` for `transfer.score`; `progress(e)` is called after each."""

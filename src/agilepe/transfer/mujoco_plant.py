@@ -76,7 +76,9 @@ def mjcf(cfg: PlantConfig, n: int = 1, gravity: float = 9.81) -> str:
 class MujocoPlant:
     """N rotor-level quadrotors in one MuJoCo world, each behind a PX4-style rate loop."""
 
-    def __init__(self, cfg: PlantConfig | None = None, n: int = 1, gravity: float = 9.81, seed=0):
+    def __init__(
+        self, cfg: PlantConfig | None = None, n: int = 1, gravity: float = 9.81, seed: int = 0
+    ):
         self.cfg = cfg = cfg or PlantConfig()
         self.n, self.gravity = n, gravity
         self.model = mujoco.MjModel.from_xml_string(mjcf(cfg, n, gravity))

@@ -13,6 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agilepe.sim.config import RandomizationConfig, SimConfig
+from agilepe.transfer.mujoco_plant import MujocoPlant
+
 CHANNELS = ("thrust", "roll", "pitch", "yaw")
 """Step channels, in CTBR order."""
 
@@ -58,7 +61,11 @@ def _first(t: np.ndarray, hit: np.ndarray) -> float:
     return float(t[idx[0]]) if len(idx) else float("inf")
 
 
-def plant_step(plant, channel: str, size: float, duration: float = 0.4):
+Trace = tuple[np.ndarray, np.ndarray, float, float]
+"""(t from the step (s), response, start value, end value) of one step."""
+
+
+def plant_step(plant: MujocoPlant, channel: str, size: float, duration: float = 0.4) -> Trace:
     """(t, y, start, end) of a MuJoCo plant step from hover: thrust by `size` m/s², or one
     body rate by `size` rad/s; y is the rotor thrust / mass or the true body rate."""
     axis = _axis(channel)
@@ -82,14 +89,15 @@ def plant_step(plant, channel: str, size: float, duration: float = 0.4):
     return t, y, start, start + size
 
 
-def sim_step(channel: str, size: float, duration: float = 0.4, cfg=None):
+def sim_step(
+    channel: str, size: float, duration: float = 0.4, cfg: SimConfig | None = None
+) -> Trace:
     """(t, y, start, end) of the same step through the training simulator's actuator model
     (nominal: no randomization), y the applied thrust or rate per RK4 sub-step."""
     import jax
     import jax.numpy as jnp
 
     from agilepe import sim
-    from agilepe.sim.config import RandomizationConfig, SimConfig
 
     cfg = cfg or SimConfig(randomization=RandomizationConfig(enabled=False))
     axis = _axis(channel)

@@ -61,7 +61,9 @@ class Batch:
     """Agents (E, A) taken out by a safety layer at the end (counted as leaving)."""
 
 
-def pad(pos, quat, action, horizon: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def pad(
+    pos: np.ndarray, quat: np.ndarray, action: np.ndarray, horizon: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One episode's (L + 1, A, ·) states and (L, A, 4) actions padded to `horizon` steps."""
     steps = len(action)
     if steps < 1 or steps > horizon or len(pos) != steps + 1 or len(quat) != steps + 1:

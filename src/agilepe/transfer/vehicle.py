@@ -20,6 +20,7 @@ from __future__ import annotations
 import functools
 import math
 from collections import deque
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -61,7 +62,7 @@ class PlantVehicle:
         self,
         plant: MujocoPlant,
         index: int,
-        clock,
+        clock: Callable[[], float],
         sim_cfg: SimConfig | None = None,
         offboard_loss_timeout: float = 1.0,
         land_speed: float = 0.5,
@@ -190,7 +191,7 @@ class PlantVehicle:
 class MocapFeed:
     """One runtime's copy of the mocap stream (`poll` like `deploy.mocap.UdpMocap`)."""
 
-    def __init__(self, clock):
+    def __init__(self, clock: Callable[[], float]):
         self.clock = clock
         self._queue: deque[Sample] = deque()
 
@@ -209,7 +210,14 @@ class MocapFeed:
 class Mocap:
     """Motion capture of a plant's drones: noisy poses at `cfg.rate`, `cfg.latency` late."""
 
-    def __init__(self, plant: MujocoPlant, cfg: MocapConfig, bodies: list[int], clock, seed=0):
+    def __init__(
+        self,
+        plant: MujocoPlant,
+        cfg: MocapConfig,
+        bodies: list[int],
+        clock: Callable[[], float],
+        seed: int = 0,
+    ):
         if len(bodies) != plant.n:
             raise ValueError(f"{len(bodies)} mocap bodies for {plant.n} drones")
         self.plant, self.cfg, self.bodies, self.clock = plant, cfg, list(bodies), clock
