@@ -1,8 +1,9 @@
 """Sim-to-sim transfer: learned policies in the training simulator and in the MuJoCo plant.
 
-Every match is flown twice from the same initial conditions (the environment's resets): in the
-training simulator (the environment's own step, the policy's own config: actuator model and
-randomization as it was trained with, nominal strength as `agilepe eval` unless --randomize),
+Every match is flown from the same initial conditions (the environment's resets): in the
+training simulator (the environment's own step with the policy's own config: actuator model
+and randomization as it was trained with; once nominal, as `agilepe eval` scores, and once
+with the randomization at full strength, the training distribution),
 and in MuJoCo through the deployment runtime (`agilepe.transfer`: rotor-level plant, PX4-style
 rate loop, 120 Hz mocap with noise, the runtime's estimator and observation builder, the
 ONNX export of the same weights). Both are scored by one function (`transfer.score`).
@@ -99,16 +100,23 @@ def summarize(s: dict[str, np.ndarray]) -> dict:
 
 
 def run_match(p: Side, e: Side, args, plant_cfg: PlantConfig) -> dict:
-    """Fly one match in both simulators from the same starts; summaries and the gap."""
+    """Fly one match in both simulators from the same starts; summaries and the gaps."""
     env = PursuitEvasion(env_config(p, e))
     t0 = time.perf_counter()
-    params = env.default_params().replace(randomization=np.float32(1.0 if args.randomize else 0.0))
-    key = jax.random.PRNGKey(args.seed)
-    k_start, k_run = jax.random.split(key)
-    states = TS.initial_states(env, k_start, args.episodes, params)
-    batch, _ = TS.fly(env, p.policy, e.policy, states, k_run, p.params, e.params)
-    train = score(env, batch)
-    pos, yaw, cyl = TS.start_poses(states)
+    k_start, k_run = jax.random.split(jax.random.PRNGKey(args.seed))
+    train, starts = {}, None
+    # The training simulator twice: nominal (as `agilepe eval` scores) and randomized at full
+    # strength (the training distribution). The same key draws the same spawns and headings
+    # at any strength; only the dynamics parameters differ.
+    for name, strength in (("nominal", 0.0), ("randomized", 1.0)):
+        params = env.default_params().replace(randomization=np.float32(strength))
+        states = TS.initial_states(env, k_start, args.episodes, params)
+        poses = TS.start_poses(states)
+        if starts is not None and not all(np.array_equal(a, b) for a, b in zip(starts, poses)):
+            raise RuntimeError("the randomized episodes do not start where the nominal ones do")
+        starts = poses
+        batch, _ = TS.fly(env, p.policy, e.policy, states, k_run, p.params, e.params)
+        train[name] = score(env, batch)
     policies = [p.runtime_policy(env.cfg), e.runtime_policy(env.cfg)]
 
     def progress(i: int) -> None:
@@ -116,7 +124,7 @@ def run_match(p: Side, e: Side, args, plant_cfg: PlantConfig) -> dict:
             print(f"\r  {p.spec} vs {e.spec}: MuJoCo episode {i + 1}/{args.episodes}",
                   end="", file=sys.stderr, flush=True)  # fmt: skip
 
-    mj_batch, records = fly_batch(policies, pos, yaw, cyl, plant_cfg, args.seed, progress)
+    mj_batch, records = fly_batch(policies, *starts, plant_cfg, args.seed, progress)
     if not args.quiet:
         print(file=sys.stderr)
     mj = score(env, mj_batch)
@@ -124,19 +132,27 @@ def run_match(p: Side, e: Side, args, plant_cfg: PlantConfig) -> dict:
     # gap is training − MuJoCo, so positive means worse in MuJoCo for either role.
     sign = {"pursuer": 1.0, "evader": -1.0}
     learned = [r for r, x in (("pursuer", p), ("evader", e)) if x.learned]
-    diff = train["in_fov_rate"] - mj["in_fov_rate"]
+    gaps = {}
+    for name, t in train.items():
+        diff = t["in_fov_rate"] - mj["in_fov_rate"]
+        gaps[name] = {r: dict(zip(("mean", "ci"), mean_ci(sign[r] * diff))) for r in learned}
     return {
         "pursuer": p.spec,
         "evader": e.spec,
         "learned": learned,
         "episodes": args.episodes,
-        "training_sim": summarize(train),
+        "training_sim": summarize(train["nominal"]),
+        "training_sim_randomized": summarize(train["randomized"]),
         "mujoco": summarize(mj),
-        "gap": {r: dict(zip(("mean", "ci"), mean_ci(sign[r] * diff))) for r in learned},
+        "gap": gaps["nominal"],
+        "gap_randomized": gaps["randomized"],
         "safety_stops": int(mj_batch.stopped.any(axis=1).sum()),
         "seconds": time.perf_counter() - t0,
         "per_episode": {
-            "training_sim": {k: np.asarray(v).tolist() for k, v in train.items()},
+            "training_sim": {k: np.asarray(v).tolist() for k, v in train["nominal"].items()},
+            "training_sim_randomized": {
+                k: np.asarray(v).tolist() for k, v in train["randomized"].items()
+            },
             "mujoco": {k: np.asarray(v).tolist() for k, v in mj.items()},
         },
         "events": [r.events for r in records],
@@ -161,17 +177,23 @@ def table(results: list[dict]) -> str:
     rows = []
     for r in results:
         name = f"{r['pursuer']} vs {r['evader']}"
-        for sim, key in (("training", "training_sim"), ("MuJoCo", "mujoco")):
+        sims = (
+            ("training, nominal", "training_sim"),
+            ("training, randomized", "training_sim_randomized"),
+            ("MuJoCo", "mujoco"),
+        )
+        for sim, key in sims:
             s = r[key]
             du = " / ".join(_pm(s[f"{role}_du"]) for role in r["learned"]) or "–"
             tr = " / ".join(_pm(s[f"{role}_tracking"], fmt=".2f") for role in r["learned"]) or "–"
             rows.append(
-                f"| {name if sim == 'training' else ''} | {sim} | {_pm(s['in_fov_rate'])} "
+                f"| {name if key == 'training_sim' else ''} | {sim} | {_pm(s['in_fov_rate'])} "
                 f"| {_rate(s['pursuer_oob'])} | {_rate(s['evader_oob'])} | {_rate(s['capture'])} "
                 f"| {du} | {tr} |"
             )
-        for role, g in r["gap"].items():
-            rows.append(f"| | gap, {role}'s score (training − MuJoCo) | {_pm(g)} | | | | | |")
+        for key, which in (("gap", "nominal"), ("gap_randomized", "randomized")):
+            for role, g in r[key].items():
+                rows.append(f"| | gap, {role} (training {which} − MuJoCo) | {_pm(g)} | | | | | |")
     return head + "\n".join(rows)
 
 
@@ -222,9 +244,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument(
-        "--randomize",
-        action="store_true",
-        help="training simulator with domain randomization at full strength",
+        "--command-latency",
+        type=float,
+        default=PlantConfig().command_latency,
+        help="plant: seconds from the runtime's setpoint to PX4 acting on it (a sensitivity knob)",
     )
     ap.add_argument("--json", help="write every number (and per-episode scores) here")
     ap.add_argument("--quiet", action="store_true")
@@ -238,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
             for spec, role in ((p_spec, "pursuer"), (e_spec, "evader")):
                 if (spec, role) not in sides:
                     sides[(spec, role)] = side(spec, role)
-        plant_cfg = PlantConfig()
+        plant_cfg = PlantConfig(command_latency=args.command_latency)
         results = [
             run_match(sides[(p, "pursuer")], sides[(e, "evader")], args, plant_cfg) for p, e in todo
         ]
@@ -247,9 +270,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(table(results))
     stops = sum(r["safety_stops"] for r in results)
-    print(f"\n{args.episodes} episodes per match, seed {args.seed}, training simulator "
-          f"{'randomized' if args.randomize else 'nominal'}; MuJoCo episodes the runtime's "
-          f"safety layer ended: {stops}; wall time {sum(r['seconds'] for r in results):.0f} s")  # fmt: skip
+    print(f"\n{args.episodes} episodes per match, seed {args.seed}, command latency "
+          f"{1e3 * plant_cfg.command_latency:g} ms; MuJoCo episodes the "
+          f"runtime's safety layer ended: {stops}; wall time "
+          f"{sum(r['seconds'] for r in results):.0f} s")  # fmt: skip
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"args": vars(args), "plant": to_dict(plant_cfg), "matches": results}, f)

@@ -26,24 +26,29 @@ def _short(spec: str) -> str:
 
 
 def bars(ax, results: list[tuple[str, dict]]) -> None:
-    """Per learned side of every match: its score in training and MuJoCo, 95 % CIs."""
-    names, train, mj, t_ci, m_ci = [], [], [], [], []
+    """Per learned side of every match: its score in both simulators, 95 % CIs, the gap."""
+    sims = (
+        ("training_sim", "training simulator, nominal"),
+        ("training_sim_randomized", "training simulator, randomized"),
+        ("mujoco", "MuJoCo via the runtime"),
+    )
+    names, values, cis = [], {k: [] for k, _ in sims}, {k: [] for k, _ in sims}
     for label, data in results:
         for m in data["matches"]:
             for role in m["learned"]:
-                flip = role == "evader"
-                t, u = m["training_sim"]["in_fov_rate"], m["mujoco"]["in_fov_rate"]
-                train.append(1 - t["mean"] if flip else t["mean"])
-                mj.append(1 - u["mean"] if flip else u["mean"])
-                t_ci.append(t["ci"])
-                m_ci.append(u["ci"])
+                for key, _ in sims:
+                    d = m[key]["in_fov_rate"]
+                    values[key].append(1 - d["mean"] if role == "evader" else d["mean"])
+                    cis[key].append(d["ci"])
                 names.append(f"{label}\n{_short(m['pursuer'])} vs {_short(m['evader'])}\n({role})")
     x = np.arange(len(names))
-    ax.bar(x - 0.2, train, 0.4, yerr=t_ci, capsize=3, label="training simulator")
-    ax.bar(x + 0.2, mj, 0.4, yerr=m_ci, capsize=3, label="MuJoCo via runtime")
+    width = 0.27
+    for i, (key, label) in enumerate(sims):
+        ax.bar(x + (i - 1) * width, values[key], width, yerr=cis[key], capsize=2, label=label)
     for i in range(len(x)):
-        ax.annotate(f"gap {train[i] - mj[i]:+.2f}", (x[i], max(train[i], mj[i]) + 0.08),
-                    ha="center", fontsize=7)  # fmt: skip
+        gap = values["training_sim"][i] - values["mujoco"][i]
+        top = max(v[i] for v in values.values())
+        ax.annotate(f"gap {gap:+.2f}", (x[i], min(top + 0.12, 1.08)), ha="center", fontsize=7)
     ax.set_xticks(x, names, fontsize=6.5)
     ax.set_ylim(0, 1.15)
     ax.set_ylabel("score (pursuer: in-FOV,\nevader: 1 − in-FOV)", fontsize=8)
