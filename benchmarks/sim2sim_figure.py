@@ -21,8 +21,8 @@ import numpy as np  # noqa: E402
 
 
 def _short(spec: str) -> str:
-    """A policy spec without its directory: `demo@pursuer:refined`, `flee`."""
-    return spec.rsplit("/", 1)[-1].removeprefix("scripted:")
+    """A policy spec's last part: `refined` for `runs/demo@pursuer:refined`, `flee`, `abl`."""
+    return spec.rsplit("/", 1)[-1].rsplit(":", 1)[-1]
 
 
 def bars(ax, results: list[tuple[str, dict]]) -> None:
@@ -52,7 +52,7 @@ def bars(ax, results: list[tuple[str, dict]]) -> None:
     ax.set_xticks(x, names, fontsize=6.5)
     ax.set_ylim(0, 1.15)
     ax.set_ylabel("score (pursuer: in-FOV,\nevader: 1 − in-FOV)", fontsize=8)
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper center", ncol=3, bbox_to_anchor=(0.5, 1.13), frameon=False)
     ax.grid(axis="y", alpha=0.3)
 
 
