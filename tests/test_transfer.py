@@ -69,6 +69,10 @@ def test_bad_plant_configs_fail_with_a_clear_message():
         AirframeConfig(layout="hex")
     with pytest.raises(ValueError, match="at least one"):
         MujocoPlant(n=0)
+    with pytest.raises(ValueError, match="pos must hold 2 × 3"):
+        MujocoPlant(n=2).reset(np.zeros(3))
+    with pytest.raises(ValueError, match="one runtime policy per agent"):
+        fly([], np.zeros((2, 3)), np.zeros(2))
 
 
 # ----- analytic checks ---------------------------------------------------------------------

@@ -94,8 +94,9 @@ def fly(
 ) -> FlightRecord:
     """One match in MuJoCo: `policies` (runtime backends, agent order) from start poses (A, 3)
     and headings (A,); `steps` policy steps at most (the episode's by default)."""
-    info = policies[0].info
-    env = PursuitEvasion(info.env_config)
+    if not policies:
+        raise ValueError("fly needs one runtime policy per agent, got none")
+    env = PursuitEvasion(policies[0].info.env_config)
     a = env.num_agents
     if len(policies) != a:
         raise ValueError(f"{len(policies)} policies for a {a}-agent environment")

@@ -6,13 +6,14 @@ actuator whose gear turns its control (the rotor's thrust, N) into a force along
 +z at the rotor and a reaction torque ±κ·thrust about it. MuJoCo integrates the rigid-body
 dynamics (RK4, contacts off: the arena's rules end an episode before anything touches).
 
-What runs in Python around each MuJoCo step (`physics_dt`, 1 ms):
+What runs in Python around each MuJoCo step (`physics_dt`, 2 ms):
 
 - the rate controller (every `control_every` steps, 500 Hz): filtered gyro → normalized
   torques → mixer → rotor thrust fractions t_i → speed commands ω_cmd = ω_max √t_i (PX4's
   thrust model linearization, THR_MDL_FAC = 1, ideal);
-- motors: first order on the rotor speed, τ_up or τ_down, exact for the step, clipped to
-  [idle, max]; thrust k_f ω², reaction torque κ k_f ω²;
+- motors: first order on the rotor speed, τ_up or τ_down, exact for the step (the command
+  lies in [idle, max], so the speed does too); the step's thrust is k_f times the exact mean
+  of ω² over it, the reaction torque κ times that thrust;
 - drag, applied as a world-frame force at the centre of mass (`xfrc_applied`, not MuJoCo's
   fluid model, so its law is the documented one): rotor drag −Σ|ω_i| c v⊥ (linear, RotorS's
   model) plus quadratic body drag −½ ρ C_D A |v| v per body axis.
@@ -118,8 +119,11 @@ class MujocoPlant:
         """Drones at poses (N, 3) / (N, 4), velocity (N, 3) (zero), body rates zero, rotors at
         `rotor_speed` (N, 4) (hover), commanded to hover; time 0."""
         n = self.n
-        pos = np.asarray(pos, np.float64).reshape(n, 3)
+        pos = np.asarray(pos, np.float64)
         quat = np.tile([1.0, 0, 0, 0], (n, 1)) if quat is None else np.asarray(quat, np.float64)
+        for name, x, k in (("pos", pos, 3), ("quat", quat, 4)):
+            if x.size != n * k:
+                raise ValueError(f"{name} must hold {n} × {k} values, got shape {x.shape}")
         quat = quat.reshape(n, 4) / np.linalg.norm(quat.reshape(n, 4), axis=-1, keepdims=True)
         mujoco.mj_resetData(self.model, self.data)
         self._q[:, :3], self._q[:, 3:] = pos, quat
