@@ -1,5 +1,6 @@
 """The pursuit-evasion environment: observation mask, layout, reward terms, termination."""
 
+import dataclasses
 import math
 
 import jax
@@ -499,3 +500,28 @@ def test_the_reward_scores_an_early_end_like_the_in_fov_rate(forfeit_env):
     info = one_step(env, late)[4]
     assert bool(info["truncated"])
     np.testing.assert_allclose(np.asarray(info["reward_terms"]["alive"]), [1.0, 1.0])
+
+
+def test_the_boundary_cost_looks_ahead_to_where_the_drone_could_stop():
+    """At rest only the position counts; a dash at a wall is charged at its stopping point,
+    p + v·(lag + |v|/(2·brake)), a flight away from it or along it is not."""
+    from agilepe.env.reward import edge_cost
+
+    cfg = EnvConfig()
+    r = cfg.reward
+    w = jnp.float32(1.0)
+    centre = jnp.array([[0.0, 0.0, 1.5]])
+    assert float(edge_cost(cfg, w, centre, jnp.zeros((1, 3)))[0]) == 0.0
+    v = 4.0
+    reach = v * (r.edge_lag + v / (2 * r.edge_brake))  # 2.2 m at the defaults
+    at = 3.0 - reach - 0.5 * r.edge_margin  # predicted to stop half a margin from the +x wall
+    toward = edge_cost(cfg, w, jnp.array([[at, 0.0, 1.5]]), jnp.array([[v, 0.0, 0.0]]))
+    assert float(toward[0]) == pytest.approx(-0.25, rel=1e-4)
+    away = edge_cost(cfg, w, jnp.array([[at, 0.0, 1.5]]), jnp.array([[-v, 0.0, 0.0]]))
+    along = edge_cost(cfg, w, jnp.array([[at, 0.0, 1.5]]), jnp.array([[0.0, 1.0, 0.0]]))
+    assert float(away[0]) == 0.0 and float(along[0]) == 0.0
+    # Past the wall the depth keeps growing, up to one margin beyond it.
+    fast = edge_cost(cfg, w, jnp.array([[0.0, 0.0, 1.5]]), jnp.array([[8.0, 0.0, 0.0]]))
+    assert float(fast[0]) == pytest.approx(-4.0)
+    plain = EnvConfig(reward=dataclasses.replace(r, edge_brake=0.0))
+    assert float(edge_cost(plain, w, centre, jnp.array([[8.0, 0.0, 0.0]]))[0]) == 0.0

@@ -26,6 +26,13 @@ class RewardConfig(Validated):
     """Largest unweighted overspeed cost per step: a diverging drone pays w·cap, not e^(k·Δv)."""
     edge_margin: float = bounded(0.75, 0.0, 1.5)
     """Distance (m) from walls, floor and ceiling inside which the boundary cost applies."""
+    edge_brake: float = bounded(5.0, 0.0, 50.0)
+    """Deceleration (m/s²) the boundary cost assumes a drone can brake at: it is also charged
+    where the drone would stop, p + v·(lag + |v| / (2·brake)), so a dash at a wall costs before
+    the wall is within the margin; 0 charges the position only (the paper's form)."""
+    edge_lag: float = bounded(0.15, 0.0, 2.0)
+    """Seconds (s) before braking starts in that prediction: actuator delay and the turn of
+    the thrust axis at the rate limit."""
     edge: float = bounded(2.0, 0.0, 100.0)
     """Weight of the quadratic boundary cost w·Σ((margin − distance)/margin)².
 

@@ -404,7 +404,7 @@ class PursuitEvasion:
         terms = {
             "fov_dist": jnp.concatenate([core_p, core_e]),
             "speed": reward.speed_cost(cfg, w.speed, vel),
-            "edge": reward.edge_cost(cfg, w.edge, pos),
+            "edge": reward.edge_cost(cfg, w.edge, pos, vel),
             "close": reward.close_cost(cfg, w.close, pair),
             "smooth": smooth,
             "out_of_bounds": jnp.where(left, -w.out_of_bounds, 0.0),

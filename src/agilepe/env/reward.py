@@ -75,12 +75,23 @@ def speed_cost(cfg: EnvConfig, w: Array, vel: Array) -> Array:
     return -w * jnp.minimum(raw, cfg.reward.speed_cap)
 
 
-def edge_cost(cfg: EnvConfig, w: Array, pos: Array) -> Array:
-    """−w·Σ_faces ((margin − distance)/margin)² inside the margin of walls, floor and ceiling."""
+def edge_cost(cfg: EnvConfig, w: Array, pos: Array, vel: Array | None = None) -> Array:
+    """−w·Σ_faces depth² inside the margin of walls, floor and ceiling.
+
+    depth = (margin − distance)/margin of the position, or, with `vel` and `edge_brake` > 0,
+    the larger of that and the depth of the predicted stopping point (which may lie beyond a
+    face: its depth counts up to 2, one margin past it).
+    """
     m = cfg.reward.edge_margin
     if m <= 0.0:
         return jnp.zeros(pos.shape[:-1])
     depth = jnp.clip((m - arena.boundary_distances(pos, cfg)) / m, 0.0, 1.0)
+    r = cfg.reward
+    if vel is not None and r.edge_brake > 0.0:
+        speed = jnp.linalg.norm(vel, axis=-1, keepdims=True)
+        stop = pos + vel * (r.edge_lag + speed / (2.0 * r.edge_brake))
+        ahead = jnp.clip((m - arena.boundary_distances(stop, cfg)) / m, 0.0, 2.0)
+        depth = jnp.maximum(depth, ahead)
     return -w * jnp.sum(depth * depth, axis=-1)
 
 
