@@ -336,7 +336,11 @@ def weave(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
     perp = unit(jnp.array([-los[1], los[0], 0.0]))
     phase = 2 * jnp.pi * mem.timer / ctx.cfg.weave_period
     lateral = mem.side * jnp.sin(phase) * perp
-    v = speed * (0.9 * lateral + 0.4 * unit(los)) - 0.3 * _horizontal(view.pos) + cruise_velocity(ctx, view)
+    v = (
+        speed * (0.9 * lateral + 0.4 * unit(los))
+        - 0.3 * _horizontal(view.pos)
+        + cruise_velocity(ctx, view)
+    )
     return fly_velocity(ctx, view, mem, v, speed, watch_heading(view, mem, threat, known))
 
 
