@@ -167,8 +167,9 @@ def test_vector_random_learner_vs_hover(vec):
 
 
 def test_evader_role_gets_the_evader_reward(vec, vec_evader):
-    # With everyone hovering, both envs replay the same arenas; only the core reward is
-    # non-zero early on, and it is zero-sum, so the two learners' rewards must cancel.
+    # With everyone hovering, both envs replay the same arenas; only the core reward and the
+    # alive bonus are non-zero early on, the core zero-sum, so the two learners' rewards sum
+    # to both alive bonuses.
     hover = np.broadcast_to(np.asarray(hover_action(CFG.sim)), (N, 4))
     seen = 0.0
     # Random yaws: try seeds until some pursuer sees its evader, so the check is not vacuous.
@@ -179,9 +180,10 @@ def test_evader_role_gets_the_evader_reward(vec, vec_evader):
         for _ in range(3):
             _, r_p, *_ = vec.step(hover)
             _, r_e, *_ = vec_evader.step(hover)
-            np.testing.assert_allclose(r_p + r_e, 0.0, atol=1e-5)
-            assert np.all(r_e <= 1e-6)
-            seen += np.abs(r_e).sum()
+            alive = CFG.reward.alive
+            np.testing.assert_allclose(r_p + r_e, 2 * alive, atol=1e-5)
+            assert np.all(r_e <= alive + 1e-6)
+            seen += np.abs(r_e - alive).sum()
         if seen > 0.0:
             break
     assert seen > 0.0
