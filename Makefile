@@ -3,6 +3,9 @@ PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+# Test processes (pytest-xdist); each holds its own JAX (a few GB at most), so not one per core
+# on a big machine by default; TEST_WORKERS=0 runs the suite in one process.
+TEST_WORKERS ?= 2
 
 .PHONY: demo test test-slow browser lint format bench bench-learn bench-league lock clean
 
@@ -17,7 +20,7 @@ demo: $(STAMP)  ## the main job on its built-in default
 	$(VENV)/bin/agilepe demo
 
 test: $(STAMP) browser  ## the test suite, without the slow learning runs
-	$(PY) -m pytest -m "not slow" -q
+	$(PY) -m pytest -m "not slow" -q -n $(TEST_WORKERS) --dist loadfile
 
 # Headless Chromium for tests/test_replay_html.py, from the Debian packages. Nothing to do when
 # one is installed; without apt-get (or root) it says so and the browser test skips: never fails.
