@@ -26,23 +26,7 @@ from agilepe.calibrate.fit import FitOptions
 from agilepe.calibrate.series import CHANNELS
 
 SETS = {
-    "paper": S.TrueActuator(),
-    "slow": S.TrueActuator(
-        thrust_delay=0.062,
-        rate_delay=0.022,
-        smoothing=(0.015, 0.005, 0.0055, 0.012),
-        thrust_gain=0.9,
-        rate_gain=(1.1, 0.95, 0.8),
-    ),
-    "fast": S.TrueActuator(
-        thrust_delay=0.020,
-        rate_delay=0.0125,
-        smoothing=(0.003, 0.004, 0.004, 0.0075),
-        thrust_gain=1.12,
-        rate_gain=(0.85, 0.9, 1.2),
-        thrust_noise=0.05,
-        rate_noise=0.15,
-    ),
+    **S.PARAMETER_SETS,
     # The paper's in-episode latency walk (±30 % thrust, ±20 % rates around the centre) is
     # outside the fitted model (a fixed delay): this set shows what a fit makes of it.
     "walk": S.TrueActuator(delay_fluctuation=0.25),

@@ -26,25 +26,7 @@ DURATION = 30.0
 FAST = FitOptions(bootstrap=6)
 """Few bootstrap refits: the tests check the fit, the uncertainties only for being sane."""
 
-SETS = {
-    "paper": S.TrueActuator(),
-    "slow": S.TrueActuator(
-        thrust_delay=0.062,
-        rate_delay=0.022,
-        smoothing=(0.015, 0.005, 0.0055, 0.012),
-        thrust_gain=0.9,
-        rate_gain=(1.1, 0.95, 0.8),
-    ),
-    "fast": S.TrueActuator(
-        thrust_delay=0.020,
-        rate_delay=0.0125,
-        smoothing=(0.003, 0.004, 0.004, 0.0075),
-        thrust_gain=1.12,
-        rate_gain=(0.85, 0.9, 1.2),
-        thrust_noise=0.05,
-        rate_noise=0.15,
-    ),
-}
+SETS = S.PARAMETER_SETS
 
 
 def check_recovery(cal, true: S.TrueActuator, cfg: SimConfig, gain_tol=0.05, lam_tol=0.05):

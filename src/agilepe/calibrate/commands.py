@@ -40,44 +40,26 @@ def read_recording(
     )
 
 
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"{text} must be a positive number")
-    return v
+def _parser(convert, ok, rule: str):
+    """An argparse type: `convert` the text, then refuse it unless `ok(value)`, saying `rule`."""
+    noun = "an integer" if convert is int else "a number"
+
+    def parse(text: str):
+        try:
+            v = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {noun}") from None
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"{v if convert is int else text} {rule}")
+        return v
+
+    return parse
 
 
-def _share(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not 0.0 <= v <= 1.0:
-        raise argparse.ArgumentTypeError(f"{text} must be in [0, 1]")
-    return v
-
-
-def _time(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"{text} must be a finite number of seconds")
-    return v
-
-
-def _count(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if not 0 <= v <= 10_000:
-        raise argparse.ArgumentTypeError(f"{v} must be in [0, 10000]")
-    return v
+_positive = _parser(float, lambda v: math.isfinite(v) and v > 0, "must be a positive number")
+_share = _parser(float, lambda v: 0.0 <= v <= 1.0, "must be in [0, 1]")
+_time = _parser(float, math.isfinite, "must be a finite number of seconds")
+_count = _parser(int, lambda v: 0 <= v <= 10_000, "must be in [0, 10000]")
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:

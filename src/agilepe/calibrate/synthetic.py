@@ -89,6 +89,29 @@ class Sensors:
     """Constant gyro bias (rad/s), FLU."""
 
 
+PARAMETER_SETS: dict[str, TrueActuator] = {
+    "paper": TrueActuator(),
+    "slow": TrueActuator(
+        thrust_delay=0.062,
+        rate_delay=0.022,
+        smoothing=(0.015, 0.005, 0.0055, 0.012),
+        thrust_gain=0.9,
+        rate_gain=(1.1, 0.95, 0.8),
+    ),
+    "fast": TrueActuator(
+        thrust_delay=0.020,
+        rate_delay=0.0125,
+        smoothing=(0.003, 0.004, 0.004, 0.0075),
+        thrust_gain=1.12,
+        rate_gain=(0.85, 0.9, 1.2),
+        thrust_noise=0.05,
+        rate_noise=0.15,
+    ),
+}
+"""Known actuators the tests and `benchmarks/calibrate_synthetic.py` recover: the paper's,
+one slower and one faster with non-unit gains and per-channel λ."""
+
+
 def excitation(duration: float, control_dt: float, seed: int = 0, hover: float = G) -> np.ndarray:
     """A calibration flight's commands (K, 4) [T m/s², ωx, ωy, ωz rad/s], FLU, per control step.
 

@@ -75,11 +75,12 @@ def _plant(state, thrust, rates, cfg: SimConfig):
 
 
 @functools.partial(jax.jit, static_argnums=(6, 7))
-def _track(pos, vel, quat, pos_ref, vel_ref, yaw, cfg: SimConfig, ctrl: ControllerConfig):
+def track_ctbr(pos, vel, quat, pos_ref, vel_ref, yaw, cfg: SimConfig, ctrl: ControllerConfig):
+    """The geometric controller's CTBR command toward a position and velocity reference."""
     return action_to_ctbr(track(pos, vel, quat, pos_ref, vel_ref, yaw, cfg, ctrl), cfg)
 
 
-def _yaw(q: np.ndarray) -> float:
+def heading(q: np.ndarray) -> float:
     """Heading (rad, ENU) of a (w, x, y, z) attitude; NumPy, since eager JAX costs ~1 ms a call."""
     w, x, y, z = q
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
@@ -133,7 +134,9 @@ class SimVehicle:
         and the vehicle would stop publishing its pose meanwhile."""
         z3 = jnp.zeros(3, jnp.float32)
         _plant(self.state, jnp.float32(0.0), z3, self.sim_cfg)
-        _track(self.state.pos, z3, self.state.quat, z3, z3, jnp.float32(0), self.sim_cfg, self.ctrl)
+        track_ctbr(
+            self.state.pos, z3, self.state.quat, z3, z3, jnp.float32(0), self.sim_cfg, self.ctrl
+        )
 
     # ----- state -------------------------------------------------------------------------
 
@@ -248,7 +251,7 @@ class SimVehicle:
             else:
                 pos_ref, yaw = self.setpoint[1]
                 return self._fly_to(pos_ref, np.zeros(3), yaw)
-        yaw = _yaw(self.quat)
+        yaw = heading(self.quat)
         if self.mode == "auto.land":
             ref = self.hold_target if self.hold_target is not None else self.pos
             target = np.array([ref[0], ref[1], self.pos[2]])
@@ -257,7 +260,7 @@ class SimVehicle:
         return self._fly_to(ref, np.zeros(3), yaw)
 
     def _fly_to(self, pos_ref, vel_ref, yaw) -> tuple[float, np.ndarray]:
-        thrust, rates = _track(
+        thrust, rates = track_ctbr(
             self.state.pos, self.state.vel, self.state.quat,
             jnp.asarray(pos_ref, jnp.float32), jnp.asarray(vel_ref, jnp.float32),
             jnp.float32(yaw), self.sim_cfg, self.ctrl,
@@ -271,7 +274,7 @@ class SimVehicle:
             if self.landed == ON_GROUND and pos[2] > 0.05:
                 self.landed = IN_AIR
             return
-        yaw = _yaw(self.quat)
+        yaw = heading(self.quat)
         level = jnp.asarray([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)], jnp.float32)
         self.state = self.state.replace(
             pos=jnp.asarray([pos[0], pos[1], 0.0], jnp.float32),

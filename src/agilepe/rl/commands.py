@@ -187,9 +187,35 @@ def _summary(run) -> None:
     print(f"checkpoints in {run.run_dir}/checkpoints (stage1, final); logs in {run.run_dir}")
 
 
+def train_to_end(run, quiet: bool, resume: str) -> int | None:
+    """Train `run` with the progress bar; None once done, else (after Ctrl-C or SIGTERM, having
+    said how to continue with the command `resume`) the exit code."""
+    from agilepe.rl import checkpoint as C
+
+    stop = GracefulStop()
+    try:
+        with stop:
+            run_with_progress(run, quiet=quiet, should_stop=lambda: stop.requested)
+    except KeyboardInterrupt:
+        latest = C.latest(run.run_dir)
+        print(
+            f"\ninterrupted without saving; the latest checkpoint is {latest or 'none'}: "
+            f"continue with `{resume}`",
+            file=sys.stderr,
+        )
+        return stop.exit_code
+    if stop.requested and not run.done:
+        print(
+            f"\n{stop.name}: saved {C.latest(run.run_dir)} (iteration {run.iteration}); "
+            f"continue with `{resume}`",
+            file=sys.stderr,
+        )
+        return stop.exit_code
+    return None
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     """Train a role (or both, alternating) against fixed opponents; resumable."""
-    from agilepe.rl import checkpoint as C
     from agilepe.rl.run import TrainRun, load_spec
 
     if args.resume:
@@ -213,25 +239,9 @@ def cmd_train(args: argparse.Namespace) -> int:
             f"steps per iteration; from iteration {run.iteration})\n{budget_text(cfg)}",
             file=sys.stderr,
         )
-    stop = GracefulStop()
-    try:
-        with stop:
-            run_with_progress(run, quiet=args.quiet, should_stop=lambda: stop.requested)
-    except KeyboardInterrupt:
-        latest = C.latest(run.run_dir)
-        print(
-            f"\ninterrupted without saving; the latest checkpoint is {latest or 'none'}: "
-            f"continue with `agilepe train --resume {run.run_dir}`",
-            file=sys.stderr,
-        )
-        return stop.exit_code
-    if stop.requested and not run.done:
-        print(
-            f"\n{stop.name}: saved {C.latest(run.run_dir)} (iteration {run.iteration}); "
-            f"continue with `agilepe train --resume {run.run_dir}`",
-            file=sys.stderr,
-        )
-        return stop.exit_code
+    code = train_to_end(run, args.quiet, f"agilepe train --resume {run.run_dir}")
+    if code is not None:
+        return code
     _summary(run)
     return 0
 

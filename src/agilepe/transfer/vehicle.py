@@ -17,20 +17,18 @@ Two stand-ins, so that `agilepe.deploy.runtime.Runtime` flies the plant unchange
 
 from __future__ import annotations
 
-import functools
 import math
 from collections import deque
 from collections.abc import Callable
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from agilepe.control.geometric import ControllerConfig, track
+from agilepe.control.geometric import ControllerConfig
 from agilepe.deploy import frames as F
 from agilepe.deploy.mavlink import mavlink
 from agilepe.deploy.mocap import Sample
-from agilepe.sim.commands import action_to_ctbr
+from agilepe.deploy.vehicle import heading, track_ctbr
 from agilepe.sim.config import SimConfig
 from agilepe.transfer.mujoco_plant import MujocoPlant
 from agilepe.transfer.params import MocapConfig
@@ -42,17 +40,6 @@ _SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
 _LAND = mavlink.MAV_CMD_NAV_LAND
 POSITION_PERIOD = 0.008
 """Seconds between updates of the position controller (PX4's runs at 50–100 Hz and more)."""
-
-
-@functools.partial(jax.jit, static_argnums=(6, 7))
-def _track(pos, vel, quat, pos_ref, vel_ref, yaw, cfg: SimConfig, ctrl: ControllerConfig):
-    return action_to_ctbr(track(pos, vel, quat, pos_ref, vel_ref, yaw, cfg, ctrl), cfg)
-
-
-def heading(quat: np.ndarray) -> float:
-    """Heading (rad, ENU) of a (w, x, y, z) attitude."""
-    w, x, y, z = quat
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 class PlantVehicle:
@@ -85,7 +72,7 @@ class PlantVehicle:
         self.hold_yaw = heading(plant.quat[index])
         self._next_position = -math.inf
         self.events: list[tuple[float, str]] = []
-        _track(*(jnp.zeros(3),) * 2, jnp.array([1.0, 0, 0, 0]), *(jnp.zeros(3),) * 2,
+        track_ctbr(*(jnp.zeros(3),) * 2, jnp.array([1.0, 0, 0, 0]), *(jnp.zeros(3),) * 2,
                jnp.float32(0), self.sim_cfg, self.ctrl)  # fmt: skip  # compile before flying
 
     # ----- the runtime's side (Px4Link) ---------------------------------------------------
@@ -170,7 +157,7 @@ class PlantVehicle:
         p = self.plant
         k = self.index
         f32 = lambda x: jnp.asarray(x, jnp.float32)
-        thrust, rates = _track(
+        thrust, rates = track_ctbr(
             f32(p.pos[k]), f32(p.vel[k]), f32(p.quat[k]), f32(target), f32(vel_ref),
             jnp.float32(yaw), self.sim_cfg, self.ctrl,
         )  # fmt: skip
