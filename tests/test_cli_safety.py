@@ -505,7 +505,7 @@ def test_sigterm_checkpoints_a_league_which_then_resumes(tmp_path, capsys, where
     code, err = run_main(["league", "--quiet", "--resume", str(d)], capsys)
     assert code == 0, err
     _, meta = C.load(d)
-    assert meta["round"] == 2
+    assert meta["round"] == 3  # two rounds, then the refinement of the finals
     # Its members can be named; what they name is what the league itself loads.
     from agilepe.league.run import load_pools
 
