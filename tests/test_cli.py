@@ -37,8 +37,12 @@ def test_fly_table_output(capsys):
     "argv,needle",
     [
         (
+            ["fly", "--set", "train.env.sim.actuator.thrust_delay=2"],
+            "train.env.sim.actuator.thrust_delay = 2.0 is out of range",
+        ),
+        (
             ["fly", "--set", "actuator.thrust_delay=2"],
-            "actuator.thrust_delay = 2.0 is out of range",
+            "give the field's full path, --set train.env.sim.actuator.thrust_delay=2",
         ),
         (["fly", "--set", "substeps"], "must look like field.path=value"),
         (["fly", "--duration", "-1"], "--duration = -1: must be in [0.1, 60] seconds"),

@@ -66,6 +66,51 @@ def test_the_full_path_works_for_every_section(cls, section, paths):
         assert node == 0.05, path
 
 
+@pytest.mark.parametrize(
+    "argv, relative, full",
+    [
+        (["fly"], "actuator.thrust_delay", FULL),
+        (["fly"], "sim.actuator.thrust_delay", FULL),
+        (["eval", "--episodes", "1"], "sim.actuator.thrust_delay", FULL),
+        (["replay", "--episodes", "1"], "env.sim.actuator.thrust_delay", FULL),
+        (["train", "--out", "{tmp}/run"], "ppo.num_envs", "train.ppo.num_envs"),
+        (["train", "--out", "{tmp}/run"], "env.sim.actuator.thrust_delay", FULL),
+        (
+            [
+                "exploit",
+                "scripted:flee",
+                "--role",
+                "pursuer",
+                "--frames",
+                "256",
+                "--out",
+                "{tmp}/x",
+            ],
+            "frames",
+            "train.frames",
+        ),  # fmt: skip
+        (["config", "train"], "ppo.num_envs", "train.ppo.num_envs"),
+        (["config", "env"], "history", "train.env.history"),
+        (["config", "sim"], "substeps", "train.env.sim.substeps"),
+    ],
+)
+def test_every_command_refuses_a_relative_path_and_names_the_full_one(
+    tmp_path, capsys, argv, relative, full
+):
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    code, _, err = run_main([*argv, "--set", f"{relative}=3"], capsys)
+    assert code == 2, err
+    assert f"give the field's full path, --set {full}=3" in err, err
+    assert not any(tmp_path.iterdir())  # refused before anything is written
+
+
+def test_the_full_path_is_what_config_shows_and_takes(capsys):
+    code, out, _ = run_main(["config", "sim", "--set", f"{FULL}=0.02"], capsys)
+    assert code == 0 and f"{FULL}: 0.02" in out
+    code, _, err = run_main(["config", "sim", "--set", "train.env.sim.nope=1"], capsys)
+    assert code == 2 and "unknown field train.env.sim.nope" in err
+
+
 def test_section_names_never_collide_with_field_names():
     # What makes the rebasing unambiguous: no config on the spine has a field called like a
     # section below the root.
@@ -83,8 +128,8 @@ def test_section_names_never_collide_with_field_names():
 def test_a_path_outside_the_commands_section_is_named(capsys):
     code, _, err = run_main(["fly", "--set", "train.frames=5"], capsys)
     assert code == 2 and "outside this command's config: it reads only train.env.sim.*" in err
-    code, _, err = run_main(["eval", "--set", "env.sim.nope=1"], capsys)
-    assert code == 2 and "unknown field sim.nope" in err
+    code, _, err = run_main(["eval", "--set", "train.env.sim.nope=1"], capsys)
+    assert code == 2 and "unknown field train.env.sim.nope" in err
 
 
 def test_every_command_reads_a_runs_config_file(tmp_path):
@@ -113,7 +158,7 @@ def test_config_shows_every_section_with_its_set_paths(capsys):
         f"{FULL}: 0.045",
     ):
         assert line in out, line
-    code, out, _ = run_main(["config", "train", "--set", "ppo.num_envs=64"], capsys)
+    code, out, _ = run_main(["config", "train", "--set", "train.ppo.num_envs=64"], capsys)
     assert code == 0 and "train.ppo.num_envs: 64" in out
     assert "train.frames: 8000000" in out  # the quick preset, what `agilepe train` starts from
     code, out, _ = run_main(["config", "sim"], capsys)
@@ -124,8 +169,8 @@ def test_config_range_notation_is_the_error_messages(capsys):
     code, out, _ = run_main(["config", "train"], capsys)
     line = next(x for x in out.splitlines() if x.startswith("train.ppo.clip:"))
     assert line.endswith("(0, 1]")
-    code, _, err = run_main(["config", "train", "--set", "ppo.clip=0"], capsys)
-    assert code == 2 and "ppo.clip = 0.0 is out of range: must be in (0, 1]" in err
+    code, _, err = run_main(["config", "train", "--set", "train.ppo.clip=0"], capsys)
+    assert code == 2 and "train.ppo.clip = 0.0 is out of range: must be in (0, 1]" in err
 
 
 @pytest.mark.parametrize(

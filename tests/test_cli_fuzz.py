@@ -33,19 +33,19 @@ from agilepe.rl.run import TrainRun
 from agilepe.rl.runlog import read_metrics
 
 TINY = [
-    "ppo.num_envs=16",
-    "ppo.num_steps=16",
-    "ppo.minibatches=2",
-    "ppo.epochs=1",
-    "net.actor_hidden=[16]",
-    "net.critic_hidden=[16]",
-    "frames=10240",  # 40 iterations of 256 frames
-    "refine.enabled=false",
-    "curriculum.anneal_frames=1024",
-    "checkpoint_every=3",
-    "tensorboard=false",
-    "role=pursuer",
-    "evader_opponent=scripted:hover",
+    "train.ppo.num_envs=16",
+    "train.ppo.num_steps=16",
+    "train.ppo.minibatches=2",
+    "train.ppo.epochs=1",
+    "train.net.actor_hidden=[16]",
+    "train.net.critic_hidden=[16]",
+    "train.frames=10240",  # 40 iterations of 256 frames
+    "train.refine.enabled=false",
+    "train.curriculum.anneal_frames=1024",
+    "train.checkpoint_every=3",
+    "train.tensorboard=false",
+    "train.role=pursuer",
+    "train.evader_opponent=scripted:hover",
 ]
 SEED = int(os.environ.get("AGILEPE_FUZZ_SEED", "19"))
 """Seed of the generated cases and of the signal's moment (set it to explore others)."""
@@ -185,12 +185,12 @@ CASES = [
     "fly --set actuator=5",
     "fly --set substeps.x=1",
     "fly --set train.frames=5",
-    "train --set ppo.num_envs=-1 --out {new}",
-    "config train --set frames=1.5",
-    "config train --set ppo.learning_rate=[1",
+    "train --set train.ppo.num_envs=-1 --out {new}",
+    "config train --set train.frames=1.5",
+    "config train --set train.ppo.learning_rate=[1",
     "config league --set regime=xp",
     "config --set frames=3",
-    "eval --set sim.rate_max=[1,2]",
+    "eval --set train.env.sim.rate_max=[1,2]",
     # numbers
     "fly --duration nan",
     "fly --duration inf",
@@ -250,7 +250,7 @@ def _generated(seed: int, n: int) -> list[str]:
             elif tp in (int, float, bool) or "range" in f.metadata or "choices" in f.metadata:
                 fields.append((f"{prefix}{f.name}", tp, f.metadata))
 
-    walk(TrainConfig, "")
+    walk(TrainConfig, "train.")
     junk = ["'x'", "[1, 2, 3]", "{a: 1}", "null", "é☃", "''", "[", "1e999", "-1e999"]
     out = []
     for _ in range(n):

@@ -26,19 +26,19 @@ from agilepe.rl.run import TrainRun, load_spec
 from agilepe.rl.runlog import read_metrics
 
 TINY = [
-    "ppo.num_envs=16",
-    "ppo.num_steps=16",
-    "ppo.minibatches=2",
-    "ppo.epochs=2",
-    "net.actor_hidden=[32, 32]",
-    "net.critic_hidden=[32, 32]",
-    "frames=25600",  # 100 iterations of 256 frames: never finished by accident
-    "refine.frames=512",  # 2 iterations
-    "curriculum.anneal_frames=1024",
-    "checkpoint_every=2",
-    "tensorboard=false",
-    "role=pursuer",
-    "evader_opponent=scripted:hover",
+    "train.ppo.num_envs=16",
+    "train.ppo.num_steps=16",
+    "train.ppo.minibatches=2",
+    "train.ppo.epochs=2",
+    "train.net.actor_hidden=[32, 32]",
+    "train.net.critic_hidden=[32, 32]",
+    "train.frames=25600",  # 100 iterations of 256 frames: never finished by accident
+    "train.refine.frames=512",  # 2 iterations
+    "train.curriculum.anneal_frames=1024",
+    "train.checkpoint_every=2",
+    "train.tensorboard=false",
+    "train.role=pursuer",
+    "train.evader_opponent=scripted:hover",
 ]
 SETS = [a for s in TINY for a in ("--set", s)]
 
@@ -90,7 +90,7 @@ def finished(unfinished, tmp_path_factory) -> Path:
         ["--seed", "3"],
         ["--opponent", "scripted:flee"],
         ["--preset", "paper"],
-        ["--set", "frames=100"],
+        ["--set", "train.frames=100"],
         ["--out", "elsewhere"],
         ["--refine-frames", "0"],
     ],
@@ -312,7 +312,7 @@ def test_replay_refuses_bad_or_existing_out(tmp_path, capsys, name, needle):
 
 
 def test_replay_writes_the_format_its_suffix_names(tmp_path, capsys):
-    short = ["--episodes", "1", "--set", "episode_steps=20"]
+    short = ["--episodes", "1", "--set", "train.env.episode_steps=20"]
     jpg = tmp_path / "r.jpg"
     assert main(["replay", *short, "--out", str(jpg)]) == 0
     assert jpg.read_bytes()[:2] == b"\xff\xd8"  # JPEG, not PNG bytes
@@ -390,7 +390,7 @@ def test_league_members_can_be_named(tmp_path, capsys):
     with pytest.raises(ConfigError, match="names a evader, but --pursuer needs a pursuer"):
         load_spec(f"{d}@evader:iter1", "pursuer")
     argv = ["eval", "--pursuer", f"{d}@pursuer:iter1", "--episodes", "2", "--json"]
-    assert main([*argv, "--set", "episode_steps=20"]) == 0
+    assert main([*argv, "--set", "train.env.episode_steps=20"]) == 0
     assert '"pursuer": "' in capsys.readouterr().out
 
 

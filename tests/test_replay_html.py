@@ -13,7 +13,7 @@ from agilepe.cli import main
 
 STEPS = 60
 MATCH = ["--pursuer", "scripted:pn", "--evader", "scripted:weave", "--episodes", "2"]
-MATCH += ["--set", f"episode_steps={STEPS}", "--seed", "4"]
+MATCH += ["--set", f"train.env.episode_steps={STEPS}", "--seed", "4"]
 
 
 @pytest.fixture(scope="module")

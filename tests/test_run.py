@@ -21,17 +21,17 @@ from agilepe.rl.run import TrainRun, load_learned
 from agilepe.rl.runlog import read_metrics
 
 TINY = [
-    "ppo.num_envs=16",
-    "ppo.num_steps=16",
-    "ppo.minibatches=2",
-    "ppo.epochs=2",
-    "net.actor_hidden=[32, 32]",
-    "net.critic_hidden=[32, 32]",
-    "frames=1536",  # 6 iterations of 256 frames
-    "refine.frames=512",  # 2 iterations
-    "curriculum.anneal_frames=1024",
-    "checkpoint_every=2",
-    "tensorboard=false",
+    "train.ppo.num_envs=16",
+    "train.ppo.num_steps=16",
+    "train.ppo.minibatches=2",
+    "train.ppo.epochs=2",
+    "train.net.actor_hidden=[32, 32]",
+    "train.net.critic_hidden=[32, 32]",
+    "train.frames=1536",  # 6 iterations of 256 frames
+    "train.refine.frames=512",  # 2 iterations
+    "train.curriculum.anneal_frames=1024",
+    "train.checkpoint_every=2",
+    "train.tensorboard=false",
 ]
 
 
@@ -194,11 +194,11 @@ def _train_cmd(out, *extra):
         "scripted:hover",
         *sets,
         "--set",
-        "frames=51200",
+        "train.frames=51200",
         "--set",
-        "checkpoint_every=1",
+        "train.checkpoint_every=1",
         "--set",
-        "tensorboard=false",
+        "train.tensorboard=false",
         *extra,
         "--out",
         str(out),

@@ -24,6 +24,7 @@ from agilepe.config import (
     override,
     range_text,
     read_yaml,
+    require_full_paths,
     to_dict,
 )
 
@@ -36,7 +37,8 @@ def _sim_config(args: argparse.Namespace):
     from agilepe.sim.config import SimConfig
 
     cfg = load_yaml(SimConfig, args.config, SECTIONS["sim"]) if args.config else SimConfig()
-    return override(cfg, args.set or [], SECTIONS["sim"])
+    sets = require_full_paths(args.set or [], SECTIONS["sim"], SimConfig)
+    return override(cfg, sets, SECTIONS["sim"])
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
@@ -146,6 +148,7 @@ def _detect(data: dict) -> str:
 def _section_config(name: str, preset: str | None, sets: list[str]):
     """The values a command of section `name` starts from (its preset, else the defaults),
     with `sets` applied as that command applies them."""
+    sets = require_full_paths(sets, SECTIONS[name], _tree_classes()[name])
     if name == "train":
         from agilepe.rl.config_train import load_config
 
@@ -192,7 +195,7 @@ def cmd_config(args: argparse.Namespace) -> int:
         cfg = from_dict(classes[name], data)
     except ConfigError as e:
         raise ConfigError(f"{what}: {e}") from None
-    cfg = override(cfg, args.set or [], section)
+    cfg = override(cfg, require_full_paths(args.set or [], section, classes[name]), section)
     print(f"{what}: valid {name} config ({SECTION_USERS[name]})")
     print(json.dumps(to_dict(cfg), indent=2))
     return 0
@@ -223,8 +226,8 @@ def build_parser() -> argparse.ArgumentParser:
             "--set",
             action="append",
             metavar="FIELD=VALUE",
-            help="override one config field, e.g. --set actuator.thrust_delay=0.05, or its full "
-            "path train.env.sim.actuator.thrust_delay (repeatable; `agilepe config sim`)",
+            help="override one field by its full path, e.g. --set "
+            "train.env.sim.actuator.thrust_delay=0.05 (repeatable; `agilepe config sim`)",
         )
 
     p = sub.add_parser("fly", help="fly scripted CTBR maneuvers and print the measured response")

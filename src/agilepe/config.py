@@ -223,9 +223,47 @@ The root is a league's config (`agilepe league`, `agilepe demo`); `train` is a t
 (`agilepe train`; its run's config.yaml), `train.env` the environment's (`agilepe eval`,
 `replay`), `train.env.sim` the simulator's (`agilepe fly`). Every field has one full path from
 the root, e.g. `train.env.sim.actuator.thrust_delay`, which every command accepts; a command
-also accepts a path relative to its own section (`actuator.thrust_delay` for fly) or to any
-section between (`env.sim.actuator.thrust_delay` for fly, eval and train).
+refuses a path relative to its own section and names the full one to give instead
+(`require_full_paths`). Python callers of `override` and `load_config` may still give paths
+relative to the config object they pass.
 """
+
+
+def require_full_paths(assignments: list[str], section: tuple[str, ...], cls: type) -> list[str]:
+    """The command line's `--set` items, each checked to name its field by the full tree path.
+
+    A path relative to the command's section (`actuator.thrust_delay` for fly) is refused with
+    the full path to give instead: each field has one path, the same for every command.
+    Malformed items pass through, for `override` to name what is wrong with them.
+    """
+    head = ".".join(section)
+    for item in assignments:
+        key, sep, raw = item.partition("=")
+        key = key.strip()
+        if not section or not sep or not key or any(not p for p in key.split(".")):
+            continue
+        if key.startswith(head + "."):
+            continue
+        rel = rebase(key, section, cls)  # a path outside the section is refused here
+        if _resolves(cls, rel):
+            raise ConfigError(
+                f"--set {key}: give the field's full path, --set {full_path(rel, section)}="
+                f"{raw} (each field has one path, the same in every command; "
+                f"`agilepe config {section[-1]}` lists them)"
+            )
+        override(cls(), [f"{full_path(rel, section)}={raw}"], section)  # names what is unknown
+    return assignments
+
+
+def _resolves(cls: type, path: str) -> bool:
+    """Whether a dotted path names a field (a value or a section) of config class `cls`."""
+    for part in path.split("."):
+        if not dataclasses.is_dataclass(cls) or part not in {
+            f.name for f in dataclasses.fields(cls)
+        }:
+            return False
+        cls = typing.get_type_hints(cls)[part]
+    return True
 
 
 def full_path(path: str, section: tuple[str, ...]) -> str:
@@ -247,7 +285,7 @@ def rebase(path: str, section: tuple[str, ...], cls: type) -> str:
         where = ".".join(section)
         raise ConfigError(
             f"field {path} is outside this command's config: it reads only {where}.* "
-            f"(give fields as {where}.FIELD, or relative to it)"
+            f"(give fields as {where}.FIELD)"
         )
     return ".".join(parts)  # an unknown name: override says so
 
@@ -333,6 +371,7 @@ def override(cfg: C, assignments: list[str], section: tuple[str, ...] = ()) -> C
     Paths are relative to `cfg`, or (with `section`, see `SECTIONS`) full tree paths.
     """
     data = to_dict(cfg)
+    root = full_path("", section) + "." if section else ""  # messages name full tree paths
     for item in assignments:
         if "=" not in item:
             raise ConfigError(f"override {item!r} must look like field.path=value")
@@ -343,7 +382,7 @@ def override(cfg: C, assignments: list[str], section: tuple[str, ...] = ()) -> C
         key = rebase(key, section, type(cfg))
         node = data
         cls: Any = type(cfg)
-        prefix = ""
+        prefix = root
         parts = key.split(".")
         for p in parts[:-1]:
             if not isinstance(node.get(p), dict):
@@ -359,11 +398,11 @@ def override(cfg: C, assignments: list[str], section: tuple[str, ...] = ()) -> C
             raise _unknown(prefix, parts[-1], names)
         if isinstance(node[parts[-1]], dict):
             raise ConfigError(
-                f"{key} is a section, not a value: set one of its fields, e.g. "
-                f"--set {key}.{next(iter(node[parts[-1]]))}=…"
+                f"{root}{key} is a section, not a value: set one of its fields, e.g. "
+                f"--set {root}{key}.{next(iter(node[parts[-1]]))}=…"
             )
         node[parts[-1]] = _value(raw)
-    return from_dict(type(cfg), data)
+    return from_dict(type(cfg), data, prefix=root)
 
 
 @functools.cache

@@ -11,7 +11,7 @@ import numpy as np
 
 from agilepe.cli_support import check_out_file
 from agilepe.cli_support import seed as seed_type
-from agilepe.config import SECTIONS, ConfigError, load_yaml, override
+from agilepe.config import SECTIONS, ConfigError, load_yaml, override, require_full_paths
 from agilepe.env import EnvConfig, PursuitEvasion
 from agilepe.policies.scripted import REGISTRY, names
 
@@ -20,12 +20,12 @@ def env_from_args(args: argparse.Namespace) -> PursuitEvasion:
     """The environment of `--env-config` and `--set` overrides (defaults otherwise).
 
     The file may be an env config, a run's config.yaml or a league.yaml (their `env`
-    section is used); `--set` takes env paths (`sim.actuator.thrust_delay`) or full tree
-    paths (`train.env.sim.actuator.thrust_delay`).
+    section is used); `--set` takes full tree paths (`train.env.sim.actuator.thrust_delay`).
     """
     path = getattr(args, "env_config", None)
     cfg = load_yaml(EnvConfig, path, SECTIONS["env"]) if path else EnvConfig()
-    return PursuitEvasion(override(cfg, getattr(args, "set", None) or [], SECTIONS["env"]))
+    sets = require_full_paths(getattr(args, "set", None) or [], SECTIONS["env"], EnvConfig)
+    return PursuitEvasion(override(cfg, sets, SECTIONS["env"]))
 
 
 def load_policy(spec: str, role: str, env: PursuitEvasion | None = None):
@@ -265,8 +265,8 @@ def add_commands(sub) -> None:
             "--set",
             action="append",
             metavar="FIELD=VALUE",
-            help="override an env field, e.g. --set sim.actuator.thrust_delay=0.05 or its full "
-            "path train.env.sim.actuator.thrust_delay (`agilepe config env` lists them)",
+            help="override an env field by its full path, e.g. --set "
+            "train.env.sim.actuator.thrust_delay=0.05 (`agilepe config env` lists them)",
         )
 
     p = sub.add_parser("eval", help="evaluate a pursuer against an evader (or the scripted table)")

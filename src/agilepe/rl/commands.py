@@ -8,7 +8,7 @@ import time
 
 from agilepe.cli_support import GracefulStop, check_out_dir, check_run_dir
 from agilepe.cli_support import seed as seed_type
-from agilepe.config import ConfigError
+from agilepe.config import SECTIONS, ConfigError, require_full_paths
 from agilepe.rl.config_train import TrainConfig, load_config, presets
 
 DEFAULT_PRESET = "quick"
@@ -16,7 +16,7 @@ DEFAULT_PRESET = "quick"
 
 def build_config(args: argparse.Namespace) -> TrainConfig:
     """The config of `--preset`, `--config`, `--role`, `--opponent`, `--frames`, `--set`."""
-    sets = list(args.set or [])
+    sets = require_full_paths(list(args.set or []), SECTIONS["train"], TrainConfig)
     if args.role:
         sets.append(f"role={args.role}")
     if args.seed is not None:
@@ -266,8 +266,8 @@ def add_commands(sub) -> None:
         "--set",
         action="append",
         metavar="FIELD=VALUE",
-        help="override a field, e.g. --set env.sim.actuator.thrust_delay=0.05 "
-        "(`agilepe config train` lists every field)",
+        help="override a field by its full path, e.g. --set train.env.sim.actuator.thrust_delay"
+        "=0.05 (`agilepe config train` lists every field)",
     )
     p.add_argument(
         "--frames",
