@@ -214,7 +214,9 @@ def test_config_rejects_bad_files_clearly(tmp_path, capsys, text, needle):
 
 
 def test_unknown_fields_suggest_the_nearest(capsys):
-    with pytest.raises(ConfigError, match=r"unknown field ppo.num_env \(did you mean ppo.num_envs"):
+    with pytest.raises(
+        ConfigError, match=r"unknown field train.ppo.num_env \(did you mean train.ppo.num_envs"
+    ):
         load_config("quick", None, ["ppo.num_env=3"])
 
 

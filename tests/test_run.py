@@ -53,7 +53,7 @@ def params_of(run: TrainRun) -> list[np.ndarray]:
         (["evader_opponent=scripted:nope"], "unknown scripted policy 'nope'"),
         (["ppo.minibatches=3"], "must divide num_envs"),
         (["refine.smooth_weight=-1"], "refine.smooth_weight"),
-        (["bogus=1"], "unknown field bogus"),
+        (["bogus=1"], "unknown field train.bogus"),
     ],
 )
 def test_config_validation_names_the_field(sets, message):

@@ -16,10 +16,12 @@ it without an import cycle.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import signal
 import sys
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 from agilepe.config import ConfigError
@@ -143,6 +145,40 @@ def refuse_existing(paths: list[Path], flag: str, force: bool) -> None:
             f"{flag}: would overwrite {', '.join(found)}; pass --force to replace them, "
             f"or choose another {flag}"
         )
+
+
+def number(lo: float, hi: float, unit: str = "") -> Callable[[str], float]:
+    """argparse type: a finite number in [lo, hi] (nan, inf and text get a message)."""
+    import argparse
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not (math.isfinite(value) and lo <= value <= hi):
+            raise argparse.ArgumentTypeError(
+                f"{text} is out of range: must be in [{lo:g}, {hi:g}]{unit}"
+            )
+        return value
+
+    return parse
+
+
+def integer(lo: int, hi: int) -> Callable[[str], int]:
+    """argparse type: an integer in [lo, hi]."""
+    import argparse
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"{value} is out of range: must be in [{lo}, {hi}]")
+        return value
+
+    return parse
 
 
 SEED_MAX = 2**31 - 1

@@ -9,6 +9,7 @@ import os
 import sys
 from collections.abc import Callable
 
+from agilepe.cli_support import check_out_file, integer, number, seed
 from agilepe.config import ConfigError
 
 
@@ -39,6 +40,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     from agilepe.deploy.export import export_run
     from agilepe.deploy.policy import OnnxPolicy
 
+    check_out_file(args.out, "--out", (".onnx",), args.force)  # before loading anything
     path = export_run(args.run, args.role, args.out, force=args.force)
     info = OnnxPolicy(path).info
     summary = {
@@ -244,7 +246,12 @@ def add_commands(sub) -> None:
     p.add_argument("--env-config", help="env YAML a scripted policy observes (default env)")
     p.add_argument("--config", help="flight YAML (FlightConfig; fields not given keep defaults)")
     p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a field")
-    p.add_argument("--max-seconds", type=float, default=None, help="stop the loop after this")
+    p.add_argument(
+        "--max-seconds",
+        type=number(0.0, 1e9, " s"),
+        default=None,
+        help="stop the loop after this many seconds (default: when the flight ends)",
+    )
     p.add_argument("--json", action="store_true", help="print the log summary as JSON")
     p.set_defaults(func=cmd_deploy)
 
@@ -258,28 +265,42 @@ def add_commands(sub) -> None:
     )
     p.add_argument("--mocap", action="append", metavar="HOST:PORT", help="send mocap poses there")
     p.add_argument(
-        "--system-id", type=int, default=1, help="MAVLink system id = mocap body id (default 1)"
+        "--system-id",
+        type=integer(1, 255),
+        default=1,
+        help="MAVLink system id = mocap body id (default 1)",
     )
     p.add_argument(
         "--start",
-        type=float,
+        type=number(-100.0, 100.0, " m"),
         nargs=2,
         default=(0.0, -1.5),
         metavar=("X", "Y"),
         help="power-up position on the floor (m, ENU; default 0 -1.5)",
     )
     p.add_argument(
-        "--yaw", type=float, default=1.5707963, help="heading at power-up (rad, ENU; default π/2)"
+        "--yaw",
+        type=number(-10.0, 10.0, " rad"),
+        default=1.5707963,
+        help="heading at power-up (rad, ENU; default π/2)",
     )
     p.add_argument(
-        "--hover-thrust", type=float, default=0.45, help="true hover thrust (0..1; default 0.45)"
+        "--hover-thrust",
+        type=number(0.05, 0.95),
+        default=0.45,
+        help="true hover thrust (0..1; default 0.45)",
     )
     p.add_argument("--refuse-arming", action="store_true", help="fail the arming checks")
     p.add_argument("--no-actuator", action="store_true", help="actuator delays and lag off")
     p.add_argument(
-        "--duration", type=float, default=1e9, help="seconds to run (default: until stopped)"
+        "--duration",
+        type=number(0.01, 1e9, " s"),
+        default=1e9,
+        help="seconds to run (default: until stopped)",
     )
-    p.add_argument("--priority", type=int, default=0, help="SCHED_FIFO priority (0: normal)")
+    p.add_argument(
+        "--priority", type=integer(0, 99), default=0, help="SCHED_FIFO priority (0: normal)"
+    )
     p.set_defaults(func=cmd_vehicle)
 
     p = sub.add_parser("deploy-demo", help="two vehicles, two runtimes, a match; vs pure sim")
@@ -288,7 +309,10 @@ def add_commands(sub) -> None:
         "--evader", help="evader ONNX, run dir or scripted:<name> (default: a fresh random policy)"
     )
     p.add_argument(
-        "--duration", type=float, default=20.0, help="seconds of policy flight (default 20)"
+        "--duration",
+        type=number(0.5, 3600.0, " s"),
+        default=20.0,
+        help="seconds of policy flight (default 20)",
     )
     p.add_argument(
         "--out",
@@ -296,9 +320,12 @@ def add_commands(sub) -> None:
         help="folder for policies and logs (default runs/deploy-demo)",
     )
     p.add_argument("--lockstep", action="store_true", help="one process on a simulated clock")
-    p.add_argument("--seed", type=int, default=0, help="seed of the fresh random policies")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the fresh random policies")
     p.add_argument(
-        "--priority", type=int, default=0, help="SCHED_FIFO priority of the four loops (real time)"
+        "--priority",
+        type=integer(0, 99),
+        default=0,
+        help="SCHED_FIFO priority of the four loops (real time)",
     )
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_deploy_demo)

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from agilepe.cli_support import check_writable
+
 START_P = (0.0, -1.5, 1.5)
 START_E = (0.0, 1.5, 1.5)
 YAW = math.pi / 2  # both face +y: the pursuer looks at the evader's back
@@ -360,12 +362,29 @@ def resolve_policy(spec: str | None, role: str, out_dir: Path, seed: int) -> str
     return str(target)
 
 
+def check_spec(spec: str | None, role: str) -> None:
+    """Refuse a policy name that cannot be loaded, with the message of `agilepe eval`."""
+    from agilepe.config import ConfigError
+    from agilepe.rl.run import load_spec
+
+    if spec is None:
+        return
+    if spec.endswith(".onnx"):
+        if not Path(spec).is_file():
+            raise ConfigError(f"--{role} {spec}: no such ONNX file")
+        return
+    load_spec(spec, role)
+
+
 def demo(
     pursuer, evader, duration: float, out, lockstep: bool = False, seed: int = 0, priority: int = 0
 ) -> dict:
     """`agilepe deploy-demo`: the deployed match and the same match in pure simulation."""
 
     out = Path(out)
+    for spec, role in ((pursuer, "pursuer"), (evader, "evader")):
+        check_spec(spec, role)  # before anything is written
+    check_writable(out, "--out")
     out.mkdir(parents=True, exist_ok=True)
     p_path = resolve_policy(pursuer, "pursuer", out, seed)
     e_path = resolve_policy(evader, "evader", out, seed)
