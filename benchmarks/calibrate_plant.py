@@ -3,45 +3,58 @@
 The protocol, in three steps:
 
 1. fly the calibration excitation (`agilepe.calibrate.synthetic.excitation`: rate doublets per
-   axis, thrust steps around hover) on the plant, recording its body rates and the specific
-   force along body z; calibrate (`agilepe.calibrate.calibration.calibrate` on
-   `series.from_arrays`), print every figure with its uncertainty, write the config;
-2. train one policy with the default simulator and one with the calibrated config
-   (`agilepe train … --config plant.yaml`), same preset, seeds and budget;
-3. evaluate both in the simulator and in the plant: the transfer gap is the difference of the
-   in-FOV rates; the calibrated config should shrink it.
+   axis, thrust steps around hover) on the plant with `agilepe.transfer.fly_ctbr` (its PX4-style
+   rate loop and motors, the link latency included), recording its body rates and rotor thrust;
+   calibrate (`agilepe.calibrate.calibration.calibrate` on `series.from_arrays`), print every
+   figure with its uncertainty next to the plant's own step responses, write the config;
+2. (`--train`) train one pursuer with the default simulator and one with the calibrated config
+   (`agilepe train … --config plant.yaml`), same preset, seed and budget;
+3. (`--train`) fly both in the training simulator and in the plant (`benchmarks/sim2sim.py`,
+   same starts): the transfer gap is training − MuJoCo in-FOV rate, per episode; the table
+   shows it before (default) and after (calibrated), and their difference.
 
-Step 1 needs a plant adapter that flies CTBR commands, which the plant's package is to
-provide as `agilepe.transfer.fly_ctbr(commands, control_dt, seed) -> (t, rates, thrust)`:
-commands (K, 4) [T m/s², ωx, ωy, ωz rad/s, FLU] held for `control_dt` each; t (N,) seconds;
-rates (N, 3) rad/s FLU; thrust (N,) m/s² (specific force along body z). Until it exists this
-script reports "not yet run" and why; steps 2 and 3 are training runs, printed as commands
-rather than started (minutes to hours each).
+The yaw channel: this airframe's yaw authority is small (reaction torque only, about
+8.5 rad/s² at hover), so the stock excitation's yaw doublets (up to 2 rad/s held 32–128 ms)
+ask for more than the plant can follow; its response is then a ramp, not a delayed first-order
+lag, and the fit refuses it (λ at the search limit). By default the yaw command here comes from
+a slower excitation (`--yaw-hold 4`: each command held 4 control steps) at half amplitude
+(`--yaw-scale 0.5`); `--yaw-hold 1 --yaw-scale 1` flies the stock excitation.
 
-    python benchmarks/calibrate_plant.py [--duration 60] [--out plant.yaml] [--json]
+    python benchmarks/calibrate_plant.py [--duration 60] [--out plant.yaml] [--json F]
+    python benchmarks/calibrate_plant.py --train --frames 3000000 --episodes 32 \
+        --runs runs/calplant [--reuse]                     # steps 2–3: two trainings + sim2sim
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.util
 import json
+import math
+import subprocess
 import sys
+import time
+from pathlib import Path
+
+import numpy as np
 
 from agilepe.calibrate import synthetic
-from agilepe.calibrate.calibration import calibrate, report, write_config
+from agilepe.calibrate.calibration import Calibration, calibrate, report, write_config
 from agilepe.calibrate.fit import FitOptions
 from agilepe.calibrate.series import from_arrays
 from agilepe.sim.config import SimConfig
 
-STEPS_2_3 = [
-    "agilepe train --role pursuer --opponent scripted:flee --preset quick --seed S "
-    "--out runs/default_S",
-    "agilepe train --role pursuer --opponent scripted:flee --preset quick --seed S "
-    "--config {out} --out runs/calibrated_S",
-    "evaluate both runs in the simulator (agilepe eval) and in the plant (the sim-to-sim "
-    "harness of agilepe.transfer); gap = in-FOV rate in the simulator − in the plant",
-]
+CHANNEL_STEPS = (
+    ("thrust", 0.5 * 9.81),
+    ("thrust", -0.5 * 9.81),
+    ("roll", 1.0),
+    ("roll", 3.0),
+    ("pitch", 1.0),
+    ("yaw", 1.0),
+    ("yaw", 3.0),
+)
+"""The plant's step responses the fit is compared with (`benchmarks/plant_response.py`'s)."""
 
 
 def plant_adapter():
@@ -49,41 +62,287 @@ def plant_adapter():
     try:
         transfer = importlib.import_module("agilepe.transfer")
     except ImportError as e:
-        return None, f"agilepe.transfer (the MuJoCo plant, branch sim2sim) is not here ({e})"
+        return None, f"agilepe.transfer (the MuJoCo plant) is not importable ({e})"
     fly = getattr(transfer, "fly_ctbr", None)
     if fly is None:
-        return None, "agilepe.transfer has no fly_ctbr(commands, control_dt, seed) adapter yet"
+        return None, "agilepe.transfer has no fly_ctbr(commands, control_dt, seed) adapter"
+    if importlib.util.find_spec("mujoco") is None:
+        return None, "mujoco is not installed (pip install agilepe[transfer])"
     return fly, ""
 
 
+def excitation(
+    duration: float, cfg: SimConfig, seed: int, yaw_hold: int, yaw_scale: float
+) -> np.ndarray:
+    """The stock excitation, its yaw command replaced by a slower one (see the docstring)."""
+    cmd = synthetic.excitation(duration, cfg.control_dt, seed, cfg.gravity)
+    if yaw_hold > 1:
+        # Each command of an excitation `yaw_hold` times shorter, held `yaw_hold` steps: the
+        # same doublet shapes, slow enough for a torque-limited yaw axis to follow.
+        slow = synthetic.excitation(duration / yaw_hold + 1.0, cfg.control_dt, seed + 1)
+        cmd[:, 3] = np.repeat(slow[:, 3], yaw_hold)[: len(cmd)]
+    cmd[:, 3] *= yaw_scale
+    return cmd
+
+
+def step1(args, fly) -> tuple[Calibration, dict]:
+    """Fly the excitation on the plant, calibrate, write the config; the fit and the steps."""
+    from agilepe.transfer.params import PlantConfig
+
+    cfg = SimConfig()
+    plant = PlantConfig()
+    commands = excitation(args.duration, cfg, args.seed, args.yaw_hold, args.yaw_scale)
+    t0 = time.perf_counter()
+    t, rates, thrust = fly(commands, cfg.control_dt, args.seed)
+    flown = time.perf_counter() - t0
+    command_t = np.arange(len(commands)) * cfg.control_dt
+    # The plant maps T (m/s²) to PX4's normalized thrust through its exact hover thrust: the
+    # fitted thrust gain is then relative to it, and the report gives the hover thrust it implies.
+    hover = plant.airframe.hover_thrust(cfg.gravity)
+    rec = from_arrays(
+        "MuJoCo plant", command_t, commands, t, rates, thrust, hover, "the plant's exact map"
+    )
+    opts = FitOptions(bootstrap=args.bootstrap, seed=args.seed)
+    cal = calibrate(rec, cfg.sub_dt, opts)
+    write_config(cal, args.out)
+    extra = {
+        "excitation": {
+            "duration": args.duration,
+            "seed": args.seed,
+            "yaw_hold": args.yaw_hold,
+            "yaw_scale": args.yaw_scale,
+        },
+        "flight_seconds": flown,
+        "fit_seconds": time.perf_counter() - t0 - flown,
+        "steps": step_comparison(cal, plant),
+    }
+    return cal, extra
+
+
+def first_order_step(delay: float, lam: float) -> tuple[float, float]:
+    """(time to 10 %, 10 → 90 % rise) of a step through delay + first-order lag λ."""
+    return delay + lam * math.log(1 / 0.9), lam * math.log(9.0)
+
+
+def step_comparison(cal: Calibration, plant_cfg) -> list[dict]:
+    """The plant's step responses (its delay to 10 % incl. the link, rise) against the fit's."""
+    from agilepe.transfer.mujoco_plant import MujocoPlant
+    from agilepe.transfer.response import plant_step, step_metrics
+
+    plant = MujocoPlant(plant_cfg)
+    rows = []
+    for channel, size in CHANNEL_STEPS:
+        m = step_metrics(*plant_step(plant, channel, size, 0.6))
+        f = cal.shared[channel]
+        d10, rise = first_order_step(f.delay, f.time_constant)
+        rows.append({
+            "channel": channel, "size": size,
+            "plant_delay": m.delay + plant_cfg.command_latency, "plant_rise": m.rise,
+            "plant_overshoot": m.overshoot, "fit_delay": d10, "fit_rise": rise,
+        })  # fmt: skip
+    return rows
+
+
+def step_table(rows: list[dict]) -> list[str]:
+    """The step comparison as markdown lines."""
+    out = [
+        "| step | plant: to 10 % (incl. link) | plant: rise 10–90 % | fit: to 10 % | fit: rise |",
+        "| --- | ---: | ---: | ---: | ---: |",
+    ]
+    unit = {"thrust": "m/s²"}
+    for r in rows:
+        out.append(
+            f"| {r['channel']} {r['size']:+.2g} {unit.get(r['channel'], 'rad/s')} "
+            f"| {1e3 * r['plant_delay']:.0f} ms | {1e3 * r['plant_rise']:.0f} ms "
+            f"| {1e3 * r['fit_delay']:.0f} ms | {1e3 * r['fit_rise']:.0f} ms |"
+        )
+    return out
+
+
+# ----- steps 2 and 3 -----------------------------------------------------------------------------
+
+
+def train(name: str, runs: Path, args, config: str | None) -> dict:
+    """Train (or, with --reuse, reuse) one pursuer against scripted:flee; its wall time."""
+    out = runs / name
+    if args.reuse and (out / "checkpoints" / "final").exists():
+        return {"run": str(out), "seconds": None, "reused": True}
+    cmd = [
+        sys.executable, "-m", "agilepe", "train", "--role", "pursuer",
+        "--opponent", "scripted:flee", "--preset", args.preset, "--frames", str(args.frames),
+        "--refine-frames", "0", "--seed", str(args.seed), "--out", str(out), "--quiet",
+    ]  # fmt: skip
+    if config:
+        cmd += ["--config", config]
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True)
+    return {"run": str(out), "seconds": time.perf_counter() - t0, "reused": False}
+
+
+def sim2sim_module():
+    """benchmarks/sim2sim.py as a module (it lives beside this script, not in the package)."""
+    path = Path(__file__).with_name("sim2sim.py")
+    spec = importlib.util.spec_from_file_location("sim2sim", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def evaluate(run: str, path: Path, args) -> dict:
+    """The sim-to-sim benchmark of one pursuer against scripted:flee; its match record."""
+    argv = [
+        "--pursuer", run, "--evader", "none", "--episodes", str(args.episodes),
+        "--seed", str(args.seed), "--json", str(path), "--quiet",
+    ]  # fmt: skip
+    if sim2sim_module().main(argv) != 0:
+        raise RuntimeError(f"sim2sim failed on {run}")
+    return json.loads(path.read_text())["matches"][0]
+
+
+def same_starts(runs: list[str], episodes: int, seed: int) -> bool:
+    """Whether both runs' environments draw the same episode starts (then gaps pair up)."""
+    import jax
+
+    from agilepe.env import PursuitEvasion
+    from agilepe.rl.run import load_spec
+    from agilepe.transfer import training_sim as TS
+
+    k_start = jax.random.split(jax.random.PRNGKey(seed))[0]  # as sim2sim.run_match draws them
+    poses = []
+    for run in runs:
+        cfg = load_spec(run, "pursuer", deterministic=True)[2]
+        env = PursuitEvasion(cfg.env)
+        params = env.default_params().replace(randomization=np.float32(0.0))
+        poses.append(TS.start_poses(TS.initial_states(env, k_start, episodes, params)))
+    return all(np.array_equal(a, b) for a, b in zip(*poses))
+
+
+def gap_summary(before: dict, after: dict, paired: bool) -> dict:
+    """Per config: in-FOV in each simulator, the gaps, OOB; and the change of the gap."""
+    out = {}
+    for name, m in (("default", before), ("calibrated", after)):
+        out[name] = {
+            "training_in_fov": m["training_sim"]["in_fov_rate"],
+            "training_randomized_in_fov": m["training_sim_randomized"]["in_fov_rate"],
+            "mujoco_in_fov": m["mujoco"]["in_fov_rate"],
+            "gap": m["gap"]["pursuer"],
+            "gap_randomized": m["gap_randomized"]["pursuer"],
+            "training_oob": m["training_sim"]["pursuer_oob"],
+            "mujoco_oob": m["mujoco"]["pursuer_oob"],
+            "mujoco_capture": m["mujoco"]["capture"],
+            "safety_stops": m["safety_stops"],
+            "seconds": m["seconds"],
+        }
+
+    def per_episode(m: dict, sim: str) -> np.ndarray:
+        return np.asarray(m["per_episode"][sim]["in_fov_rate"], np.float64)
+
+    change = {}
+    for key, sim in (("gap", "training_sim"), ("gap_randomized", "training_sim_randomized")):
+        g0 = per_episode(before, sim) - per_episode(before, "mujoco")
+        g1 = per_episode(after, sim) - per_episode(after, "mujoco")
+        change[key] = _difference(g1, g0, paired)
+    mj = _difference(per_episode(after, "mujoco"), per_episode(before, "mujoco"), paired)
+    out["change"] = {**change, "mujoco_in_fov": mj, "paired": paired}
+    return out
+
+
+def _difference(a: np.ndarray, b: np.ndarray, paired: bool) -> dict:
+    """mean(a) − mean(b) with a 95 % CI: paired over shared starts, else Welch's normal one."""
+    from agilepe.eval.stats import Z95, mean_ci
+
+    if paired:
+        mean, ci = mean_ci(a - b)
+    else:
+        mean = float(a.mean() - b.mean())
+        ci = Z95 * math.sqrt(a.var(ddof=1) / len(a) + b.var(ddof=1) / len(b))
+    return {"mean": mean, "ci": ci}
+
+
+def gap_table(s: dict) -> list[str]:
+    """The before/after table (markdown)."""
+    pm = lambda d: f"{d['mean']:.3f} ± {d['ci']:.3f}"  # noqa: E731
+    rate = lambda d: f"{100 * d['rate']:.0f} % [{100 * d['low']:.0f}, {100 * d['high']:.0f}]"  # noqa: E731
+    out = [
+        "| simulator config | in-FOV training (nominal) | in-FOV MuJoCo | gap (nominal) "
+        "| gap (randomized) | OOB training | OOB MuJoCo |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for name in ("default", "calibrated"):
+        r = s[name]
+        out.append(
+            f"| {name} | {pm(r['training_in_fov'])} | {pm(r['mujoco_in_fov'])} | {pm(r['gap'])} "
+            f"| {pm(r['gap_randomized'])} | {rate(r['training_oob'])} | {rate(r['mujoco_oob'])} |"
+        )
+    c = s["change"]
+    how = "paired over the shared starts" if c["paired"] else "unpaired"
+    out.append(
+        f"| calibrated − default ({how}) | | {pm(c['mujoco_in_fov'])} | {pm(c['gap'])} "
+        f"| {pm(c['gap_randomized'])} | | |"
+    )
+    return out
+
+
+def steps23(args) -> dict:
+    """Train both pursuers, fly both in both simulators, summarize the gaps."""
+    runs = Path(args.runs)
+    runs.mkdir(parents=True, exist_ok=True)
+    trained = {
+        "default": train("default", runs, args, None),
+        "calibrated": train("calibrated", runs, args, str(Path(args.out).resolve())),
+    }
+    flown = {k: evaluate(v["run"], runs / f"sim2sim_{k}.json", args) for k, v in trained.items()}
+    paired = same_starts([v["run"] for v in trained.values()], args.episodes, args.seed)
+    return {
+        "training": trained,
+        "frames": args.frames,
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "summary": gap_summary(flown["default"], flown["calibrated"], paired),
+    }
+
+
 def main() -> int:
-    """Run step 1 on the plant if it is available; say what was and was not run."""
+    """Run step 1 on the plant (and steps 2–3 with --train); say what was and was not run."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--duration", type=float, default=60.0, help="seconds of excitation")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="excitation, fit, training, episodes")
     ap.add_argument("--out", default="plant.yaml", help="calibrated config to write")
     ap.add_argument("--bootstrap", type=int, default=50)
-    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--yaw-hold", type=int, default=4, help="control steps per yaw command")
+    ap.add_argument("--yaw-scale", type=float, default=0.5, help="yaw command amplitude factor")
+    ap.add_argument("--train", action="store_true", help="also run steps 2 and 3")
+    ap.add_argument("--frames", type=int, default=3_000_000, help="training frames per run")
+    ap.add_argument("--preset", default="quick", choices=("quick", "paper"))
+    ap.add_argument("--episodes", type=int, default=32, help="sim2sim episodes per run")
+    ap.add_argument("--runs", default="runs/calibrate_plant", help="folder of the two runs")
+    ap.add_argument("--reuse", action="store_true", help="reuse runs that already finished")
+    ap.add_argument("--json", help="write every number here")
     args = ap.parse_args()
     fly, why = plant_adapter()
-    steps = [s.format(out=args.out) for s in STEPS_2_3]
     if fly is None:
-        result = {"status": "not yet run", "reason": why, "steps_2_3": steps}
-        print(json.dumps(result) if args.json else f"not yet run: {why}")
-        return 0
-    cfg = SimConfig()
-    commands = synthetic.excitation(args.duration, cfg.control_dt, args.seed, cfg.gravity)
-    t, rates, thrust = fly(commands, cfg.control_dt, args.seed)
-    command_t = [k * cfg.control_dt for k in range(len(commands))]
-    rec = from_arrays("MuJoCo plant", command_t, commands, t, rates, thrust)
-    cal = calibrate(rec, cfg.sub_dt, FitOptions(bootstrap=args.bootstrap, seed=args.seed))
-    write_config(cal, args.out)
-    if args.json:
-        print(json.dumps({"status": "step 1 run", **cal.as_dict(), "steps_2_3": steps}))
+        print(f"not run: {why}")
+        if args.json:
+            Path(args.json).write_text(json.dumps({"status": "not run", "reason": why}))
+        return 1
+    cal, extra = step1(args, fly)
+    print("\n".join(report(cal)))
+    print("\nstep responses: the plant against the fitted delay + first-order lag")
+    print("\n".join(step_table(extra["steps"])))
+    print(f"\nwrote {args.out} (flight {extra['flight_seconds']:.0f} s, fit "
+          f"{extra['fit_seconds']:.0f} s)")  # fmt: skip
+    result = {"status": "step 1 run", **cal.as_dict(), **extra}
+    if args.train:
+        result["status"] = "steps 1–3 run"
+        result["transfer"] = steps23(args)
+        t = result["transfer"]
+        print(f"\ntransfer gap, pursuer vs scripted:flee: {t['episodes']} episodes, seed "
+              f"{t['seed']}, {t['frames']} frames per run")  # fmt: skip
+        print("\n".join(gap_table(t["summary"])))
     else:
-        print("\n".join(report(cal)))
-        print(f"\nwrote {args.out}; steps 2 and 3 (not run here):")
-        print("\n".join(f"  {s}" for s in steps))
+        print("steps 2 and 3 (training and sim2sim) not run: pass --train")
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=1))
     return 0
 
 
