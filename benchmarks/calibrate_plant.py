@@ -22,7 +22,7 @@ a slower excitation (`--yaw-hold 4`: each command held 4 control steps) at half 
 
     python benchmarks/calibrate_plant.py [--duration 60] [--out plant.yaml] [--json F]
     python benchmarks/calibrate_plant.py --train --frames 3000000 --episodes 32 \
-        --runs runs/calplant [--reuse]                     # steps 2–3: two trainings + sim2sim
+        --train-seeds 0 1 2 --runs runs/calplant [--reuse]  # steps 2–3: trainings + sim2sim
 """
 
 from __future__ import annotations
@@ -38,12 +38,14 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from agilepe.calibrate import synthetic
 from agilepe.calibrate.calibration import Calibration, calibrate, report, write_config
 from agilepe.calibrate.fit import FitOptions
 from agilepe.calibrate.series import from_arrays
-from agilepe.sim.config import SimConfig
+from agilepe.config import to_dict
+from agilepe.sim.config import ActuatorConfig, SimConfig
 
 CHANNEL_STEPS = (
     ("thrust", 0.5 * 9.81),
@@ -162,28 +164,41 @@ def step_table(rows: list[dict]) -> list[str]:
 # ----- steps 2 and 3 -----------------------------------------------------------------------------
 
 
-def train(name: str, runs: Path, args, config: str | None) -> dict:
-    """Train (or, with --reuse, reuse) one pursuer against scripted:flee; its wall time."""
-    out = runs / name
-    if args.reuse and (out / "checkpoints" / "final").exists():
-        return {"run": str(out), "seconds": None, "reused": True}
+def train(name: str, seed: int, runs: Path, args, actuator: dict) -> dict:
+    """Train (or, with --reuse, reuse) one pursuer against scripted:flee; its wall time.
+
+    `actuator` is the simulator's actuator section the run must have (a reused run is checked)."""
+    out = runs / f"{name}_s{seed}"
+    if args.reuse and (out / "checkpoints" / "final.ckpt").exists():
+        run_cfg = yaml.safe_load((out / "config.yaml").read_text())
+        have = run_cfg["env"]["sim"]["actuator"]
+        plain = lambda x: json.loads(json.dumps(x))  # noqa: E731  # tuples as YAML's lists
+        wrong = {k: (have.get(k), v) for k, v in actuator.items() if have.get(k) != plain(v)}
+        if wrong or run_cfg["frames"] != args.frames or run_cfg["seed"] != seed:
+            raise RuntimeError(
+                f"{out} is not this run (actuator {wrong}); remove it or drop --reuse"
+            )
+        return {"run": str(out), "seed": seed, "seconds": None, "reused": True}
     cmd = [
         sys.executable, "-m", "agilepe", "train", "--role", "pursuer",
         "--opponent", "scripted:flee", "--preset", args.preset, "--frames", str(args.frames),
-        "--refine-frames", "0", "--seed", str(args.seed), "--out", str(out), "--quiet",
+        "--refine-frames", "0", "--seed", str(seed), "--out", str(out), "--quiet",
     ]  # fmt: skip
-    if config:
-        cmd += ["--config", config]
+    if name == "calibrated":
+        cmd += ["--config", str(Path(args.out).resolve())]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True)
-    return {"run": str(out), "seconds": time.perf_counter() - t0, "reused": False}
+    return {"run": str(out), "seed": seed, "seconds": time.perf_counter() - t0, "reused": False}
 
 
 def sim2sim_module():
     """benchmarks/sim2sim.py as a module (it lives beside this script, not in the package)."""
+    if "sim2sim" in sys.modules:
+        return sys.modules["sim2sim"]
     path = Path(__file__).with_name("sim2sim.py")
     spec = importlib.util.spec_from_file_location("sim2sim", path)
     mod = importlib.util.module_from_spec(spec)
+    sys.modules["sim2sim"] = mod  # registered first: its dataclasses look their module up
     spec.loader.exec_module(mod)
     return mod
 
@@ -283,23 +298,46 @@ def gap_table(s: dict) -> list[str]:
     return out
 
 
-def steps23(args) -> dict:
-    """Train both pursuers, fly both in both simulators, summarize the gaps."""
+def steps23(args, cal: Calibration) -> dict:
+    """Train both pursuers per seed, fly each in both simulators, summarize the gaps."""
     runs = Path(args.runs)
     runs.mkdir(parents=True, exist_ok=True)
-    trained = {
-        "default": train("default", runs, args, None),
-        "calibrated": train("calibrated", runs, args, str(Path(args.out).resolve())),
-    }
-    flown = {k: evaluate(v["run"], runs / f"sim2sim_{k}.json", args) for k, v in trained.items()}
-    paired = same_starts([v["run"] for v in trained.values()], args.episodes, args.seed)
+    actuators = {"default": to_dict(ActuatorConfig()), "calibrated": cal.actuator()}
+    per_seed = []
+    for seed in args.train_seeds:
+        trained = {k: train(k, seed, runs, args, a) for k, a in actuators.items()}
+        flown = {
+            k: evaluate(v["run"], runs / f"sim2sim_{k}_s{seed}.json", args)
+            for k, v in trained.items()
+        }
+        paired = same_starts([v["run"] for v in trained.values()], args.episodes, args.seed)
+        summary = gap_summary(flown["default"], flown["calibrated"], paired)
+        per_seed.append({"seed": seed, "training": trained, "summary": summary})
+        print(f"\ntraining seed {seed}:")
+        print("\n".join(gap_table(summary)), flush=True)
     return {
-        "training": trained,
         "frames": args.frames,
         "episodes": args.episodes,
-        "seed": args.seed,
-        "summary": gap_summary(flown["default"], flown["calibrated"], paired),
+        "eval_seed": args.seed,
+        "seeds": per_seed,
+        "over_seeds": over_seeds(per_seed),
     }
+
+
+def over_seeds(per_seed: list[dict]) -> dict:
+    """Mean over training seeds of each per-seed change, ± its 95 % CI across seeds (t)."""
+    from scipy.stats import t as student
+
+    out = {}
+    for key in ("gap", "gap_randomized", "mujoco_in_fov"):
+        x = np.array([s["summary"]["change"][key]["mean"] for s in per_seed])
+        ci = (
+            float(student.ppf(0.975, len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x)))
+            if len(x) > 1
+            else float("nan")
+        )
+        out[key] = {"mean": float(x.mean()), "ci": ci, "per_seed": x.tolist()}
+    return out
 
 
 def main() -> int:
@@ -315,10 +353,14 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=3_000_000, help="training frames per run")
     ap.add_argument("--preset", default="quick", choices=("quick", "paper"))
     ap.add_argument("--episodes", type=int, default=32, help="sim2sim episodes per run")
-    ap.add_argument("--runs", default="runs/calibrate_plant", help="folder of the two runs")
+    ap.add_argument(
+        "--train-seeds", type=int, nargs="+", default=None, help="training seeds (default: --seed)"
+    )
+    ap.add_argument("--runs", default="runs/calibrate_plant", help="folder of the runs")
     ap.add_argument("--reuse", action="store_true", help="reuse runs that already finished")
     ap.add_argument("--json", help="write every number here")
     args = ap.parse_args()
+    args.train_seeds = args.train_seeds or [args.seed]
     fly, why = plant_adapter()
     if fly is None:
         print(f"not run: {why}")
@@ -334,11 +376,13 @@ def main() -> int:
     result = {"status": "step 1 run", **cal.as_dict(), **extra}
     if args.train:
         result["status"] = "steps 1–3 run"
-        result["transfer"] = steps23(args)
-        t = result["transfer"]
-        print(f"\ntransfer gap, pursuer vs scripted:flee: {t['episodes']} episodes, seed "
-              f"{t['seed']}, {t['frames']} frames per run")  # fmt: skip
-        print("\n".join(gap_table(t["summary"])))
+        result["transfer"] = t = steps23(args, cal)
+        print(f"\npursuer vs scripted:flee, {t['episodes']} episodes (seed {t['eval_seed']}) "
+              f"per run, {t['frames']} frames per run; calibrated − default over training "
+              f"seeds {', '.join(str(s) for s in args.train_seeds)} (mean ± 95 % CI, t):")  # fmt: skip
+        for key, d in t["over_seeds"].items():
+            print(f"  {key}: {d['mean']:+.3f} ± {d['ci']:.3f}  (per seed: "
+                  f"{', '.join(f'{x:+.3f}' for x in d['per_seed'])})")  # fmt: skip
     else:
         print("steps 2 and 3 (training and sim2sim) not run: pass --train")
     if args.json:
