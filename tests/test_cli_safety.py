@@ -158,7 +158,7 @@ def test_league_resume_refuses_options(tmp_path, capsys):
 
 def _signal_after_new_iteration(run_dir: Path, after: int, signum: int) -> threading.Thread:
     def send():
-        deadline = time.time() + 120
+        deadline = time.time() + 900  # compilation on a loaded machine can take minutes
         while time.time() < deadline:
             rows = read_metrics(run_dir)
             if rows and rows[-1]["step"] > after:
@@ -483,6 +483,7 @@ LEAGUE_TINY = [
     "train.curriculum.anneal_frames=256",
     "round_frames=2560",
     "rounds=2",
+    "train.refine.frames=512",
     "eval_episodes=2",
     "checkpoint_every=50",
     "train.checkpoint_every=50",
