@@ -23,6 +23,7 @@ import sys
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from agilepe.config import ConfigError
 
@@ -147,54 +148,39 @@ def refuse_existing(paths: list[Path], flag: str, force: bool) -> None:
         )
 
 
-def number(lo: float, hi: float, unit: str = "") -> Callable[[str], float]:
-    """argparse type: a finite number in [lo, hi] (nan, inf and text get a message)."""
+def checked(convert: Callable[[str], Any], ok: Callable[[Any], bool], rule: str):
+    """argparse type: `convert` the text, then refuse it unless `ok(value)`, saying `rule`."""
     import argparse
 
-    def parse(text: str) -> float:
+    noun = "an integer" if convert is int else "a number"
+
+    def parse(text: str):
         try:
-            value = float(text)
+            value = convert(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-        if not (math.isfinite(value) and lo <= value <= hi):
-            raise argparse.ArgumentTypeError(
-                f"{text} is out of range: must be in [{lo:g}, {hi:g}]{unit}"
-            )
+            raise argparse.ArgumentTypeError(f"{text!r} is not {noun}") from None
+        if not ok(value):
+            raise argparse.ArgumentTypeError(f"{value if convert is int else text} {rule}")
         return value
 
     return parse
+
+
+def number(lo: float, hi: float, unit: str = "") -> Callable[[str], float]:
+    """argparse type: a finite number in [lo, hi] (nan, inf and text get a message)."""
+    rule = f"is out of range: must be in [{lo:g}, {hi:g}]{unit}"
+    return checked(float, lambda v: math.isfinite(v) and lo <= v <= hi, rule)
 
 
 def integer(lo: int, hi: int) -> Callable[[str], int]:
     """argparse type: an integer in [lo, hi]."""
-    import argparse
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-        if not lo <= value <= hi:
-            raise argparse.ArgumentTypeError(f"{value} is out of range: must be in [{lo}, {hi}]")
-        return value
-
-    return parse
+    return checked(int, lambda v: lo <= v <= hi, f"is out of range: must be in [{lo}, {hi}]")
 
 
 SEED_MAX = 2**31 - 1
 
-
-def seed(text: str) -> int:
-    """argparse type of --seed: an integer in [0, 2**31 - 1]."""
-    import argparse
-
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if not 0 <= value <= SEED_MAX:
-        raise argparse.ArgumentTypeError(f"{value} is out of range: must be in [0, {SEED_MAX}]")
-    return value
+seed: Callable[[str], int] = integer(0, SEED_MAX)
+"""argparse type of --seed: an integer in [0, 2**31 - 1]."""
 
 
 RECEIVED: list[int] = []
@@ -296,3 +282,32 @@ def enable_compilation_cache() -> Path | None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return path
+
+
+def run_to_end(
+    loop: Callable[[Callable[[], bool]], None],
+    done: Callable[[], bool],
+    latest: Callable[[], Any],
+    resume: str,
+    detail: Callable[[], str] = lambda: "",
+) -> int | None:
+    """Run `loop(should_stop)` under `GracefulStop`; None once `done()`, else (after Ctrl-C or
+    SIGTERM, having named the `latest()` checkpoint and the `resume` command) the exit code."""
+    stop = GracefulStop()
+    try:
+        with stop:
+            loop(lambda: stop.requested)
+    except KeyboardInterrupt:
+        print(
+            f"\ninterrupted without saving; the latest checkpoint is {latest() or 'none'}: "
+            f"continue with `{resume}`",
+            file=sys.stderr,
+        )
+        return stop.exit_code
+    if stop.requested and not done():
+        print(
+            f"\n{stop.name}: saved {latest()}{detail()}; continue with `{resume}`",
+            file=sys.stderr,
+        )
+        return stop.exit_code
+    return None

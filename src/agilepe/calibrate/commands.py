@@ -10,6 +10,7 @@ from pathlib import Path
 
 from agilepe.calibrate.fit import FitOptions
 from agilepe.calibrate.series import CalibrationError, Recording
+from agilepe.cli_support import checked
 from agilepe.config import SECTIONS, ConfigError, load_yaml
 from agilepe.sim.config import SimConfig
 
@@ -40,26 +41,10 @@ def read_recording(
     )
 
 
-def _parser(convert, ok, rule: str):
-    """An argparse type: `convert` the text, then refuse it unless `ok(value)`, saying `rule`."""
-    noun = "an integer" if convert is int else "a number"
-
-    def parse(text: str):
-        try:
-            v = convert(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not {noun}") from None
-        if not ok(v):
-            raise argparse.ArgumentTypeError(f"{v if convert is int else text} {rule}")
-        return v
-
-    return parse
-
-
-_positive = _parser(float, lambda v: math.isfinite(v) and v > 0, "must be a positive number")
-_share = _parser(float, lambda v: 0.0 <= v <= 1.0, "must be in [0, 1]")
-_time = _parser(float, math.isfinite, "must be a finite number of seconds")
-_count = _parser(int, lambda v: 0 <= v <= 10_000, "must be in [0, 10000]")
+_positive = checked(float, lambda v: math.isfinite(v) and v > 0, "must be a positive number")
+_share = checked(float, lambda v: 0.0 <= v <= 1.0, "must be in [0, 1]")
+_time = checked(float, math.isfinite, "must be a finite number of seconds")
+_count = checked(int, lambda v: 0 <= v <= 10_000, "must be in [0, 10000]")
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:

@@ -64,17 +64,31 @@ def cmd_list_opponents(args: argparse.Namespace) -> int:
 
 def play_args(args: argparse.Namespace, env: PursuitEvasion, record: int = 0) -> dict:
     """The match the command line names: --pursuer vs --evader, --episodes, --seed, --randomize."""
+    strength = 1.0 if args.randomize else 0.0
+    return play_specs(env, args.pursuer, args.evader, args.episodes, args.seed, strength, record)
+
+
+def play_specs(
+    env: PursuitEvasion,
+    pursuer_spec: str,
+    evader_spec: str,
+    episodes: int,
+    seed: int,
+    randomization: float = 0.0,
+    record: int = 0,
+) -> dict:
+    """Per-episode results of two named policies (`rl.run.SPEC_HELP`), deterministic actions."""
     from agilepe.eval.match import play
 
-    pursuer, p_params = load_policy(args.pursuer, "pursuer", env)
-    evader, e_params = load_policy(args.evader, "evader", env)
-    params = env.default_params().replace(randomization=np.float32(1.0 if args.randomize else 0.0))
+    pursuer, p_params = load_policy(pursuer_spec, "pursuer", env)
+    evader, e_params = load_policy(evader_spec, "evader", env)
+    params = env.default_params().replace(randomization=np.float32(randomization))
     return play(
         env,
         pursuer,
         evader,
-        jax.random.PRNGKey(args.seed),
-        args.episodes,
+        jax.random.PRNGKey(seed),
+        episodes,
         pursuer_params=p_params,
         evader_params=e_params,
         env_params=params,

@@ -11,11 +11,11 @@ from pathlib import Path
 import yaml
 
 from agilepe.cli_support import (
-    GracefulStop,
     check_out_dir,
     check_run_dir,
     check_writable,
     refuse_existing,
+    run_to_end,
 )
 from agilepe.cli_support import seed as seed_type
 from agilepe.config import ConfigError, from_dict, override
@@ -105,25 +105,15 @@ def cmd_league(args: argparse.Namespace) -> int:
         cfg = load_league_config(args.preset or "quick", args.regime, args.set)
         check_out_dir(args.out, "--out", "league")
         run = LeagueRun.create(cfg, args.out)
-    stop = GracefulStop()
-    try:
-        with stop:
-            run_league(run, quiet=args.quiet, should_stop=lambda: stop.requested)
-    except KeyboardInterrupt:
-        latest = C.latest(run.run_dir) or C.latest(run.run_dir / "warmup")
-        print(
-            f"\ninterrupted without saving; the latest checkpoint is {latest or 'none'}: "
-            f"continue with `agilepe league --resume {run.run_dir}`",
-            file=sys.stderr,
-        )
-        return stop.exit_code
-    if stop.requested and not run.done:
-        latest = C.latest(run.run_dir) if run.sides else C.latest(run.run_dir / "warmup")
-        print(
-            f"\n{stop.name}: saved {latest}; continue with `agilepe league --resume {run.run_dir}`",
-            file=sys.stderr,
-        )
-        return stop.exit_code
+    code = run_to_end(
+        lambda should_stop: run_league(run, quiet=args.quiet, should_stop=should_stop),
+        lambda: run.done,
+        # the league's own checkpoints start with its rounds; before them, the warm-up's
+        lambda: (C.latest(run.run_dir) if run.sides else None) or C.latest(run.run_dir / "warmup"),
+        f"agilepe league --resume {run.run_dir}",
+    )
+    if code is not None:
+        return code
     print(report_markdown(run.run_dir))
     return 0
 

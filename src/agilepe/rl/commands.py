@@ -6,7 +6,7 @@ import argparse
 import sys
 import time
 
-from agilepe.cli_support import GracefulStop, check_out_dir, check_run_dir
+from agilepe.cli_support import check_out_dir, check_run_dir, run_to_end
 from agilepe.cli_support import seed as seed_type
 from agilepe.config import SECTIONS, ConfigError, require_full_paths
 from agilepe.rl.config_train import TrainConfig, load_config, presets
@@ -192,26 +192,13 @@ def train_to_end(run, quiet: bool, resume: str) -> int | None:
     said how to continue with the command `resume`) the exit code."""
     from agilepe.rl import checkpoint as C
 
-    stop = GracefulStop()
-    try:
-        with stop:
-            run_with_progress(run, quiet=quiet, should_stop=lambda: stop.requested)
-    except KeyboardInterrupt:
-        latest = C.latest(run.run_dir)
-        print(
-            f"\ninterrupted without saving; the latest checkpoint is {latest or 'none'}: "
-            f"continue with `{resume}`",
-            file=sys.stderr,
-        )
-        return stop.exit_code
-    if stop.requested and not run.done:
-        print(
-            f"\n{stop.name}: saved {C.latest(run.run_dir)} (iteration {run.iteration}); "
-            f"continue with `{resume}`",
-            file=sys.stderr,
-        )
-        return stop.exit_code
-    return None
+    return run_to_end(
+        lambda should_stop: run_with_progress(run, quiet=quiet, should_stop=should_stop),
+        lambda: run.done,
+        lambda: C.latest(run.run_dir),
+        resume,
+        lambda: f" (iteration {run.iteration})",
+    )
 
 
 def cmd_train(args: argparse.Namespace) -> int:
