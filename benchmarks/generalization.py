@@ -5,10 +5,12 @@ against evaders the project does not contain: does what the league learned gener
 
 For each league run: its warm-up policies (`iter0`) and its finals (`refined` if the league
 refined them, else the last round) play, per role, every registered script of the other role
-in both perceptions (`limited`, `omniscient`), plus two evaders written here and nowhere else
-(`external:jink`, random headings every 0.4–1.2 s at full speed; `external:flank`, which flies
-to a point behind the pursuer's camera: the paper's dash into the rear hemisphere), at
-nominal and at fully randomized dynamics. The best scripted pursuer's row is the baseline
+in both perceptions (`limited`, `omniscient`), plus opponents written here and nowhere else:
+two evaders (`external:jink`, random headings every 0.4–1.2 s at full speed; `external:flank`,
+which flies to a point behind the pursuer's camera: the paper's dash into the rear
+hemisphere) and two pursuers (`external:lead`, lead pursuit 1.4× faster than the registered
+pursuers; `external:sentry`, an omniscient turret at the arena centre), at nominal and at
+fully randomized dynamics. The best scripted pursuer's row is the baseline
 the targets compare with. Cells: the pursuer's in-FOV rate ± 95 % CI, and the share of
 episodes in which the pursuer (P) and the evader (E) left the arena (Wilson 95 % upper bound
 in the JSON). One batched match per policy and dynamics: arena b plays opponent b // episodes,
@@ -28,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from agilepe.control import scripted as S
-from agilepe.control.perception import nearest_opponent
+from agilepe.control.perception import nearest_opponent, unit
 from agilepe.env import PursuitEvasion, other
 from agilepe.eval.match import play
 from agilepe.eval.stats import mean_ci, wilson
@@ -67,6 +69,30 @@ def flank(ctx: S.Ctx, view, mem, key, speed):
     return S.fly_velocity(ctx, view, mem, v, speed, S.watch_heading(view, mem, threat, known))
 
 
+def lead(ctx: S.Ctx, view, mem, key, speed):
+    """Lead pursuit at 1.4× the registered pursuers' speed: fly at where the target will be
+    after the time to go (up to 1 s), hold the standoff, camera on the target."""
+    tgt, tvel, _, known = nearest_opponent(view)
+    fast = 1.4 * speed
+    dist = jnp.linalg.norm(tgt - view.pos)
+    t_go = jnp.clip(dist / fast, 0.0, 1.0)
+    aim = tgt + tvel * t_go
+    los = aim - view.pos
+    v = unit(los) * jnp.clip(1.5 * (jnp.linalg.norm(los) - ctx.cfg.standoff), -fast, fast)
+    return S._chase_or_search(ctx, view, mem, v + 0.5 * tvel, fast, tgt, known)
+
+
+def sentry(ctx: S.Ctx, view, mem, key, speed):
+    """Hold the arena centre at 1.5 m and turn the camera onto the target (omniscient: a
+    ground radar's picture); step out toward it only when it is farther than 2.5 m."""
+    tgt, _, _, known = nearest_opponent(view)
+    home = jnp.array([0.0, 0.0, 1.5])
+    far = jnp.linalg.norm(tgt - view.pos) > 2.5
+    goal = jnp.where(far & known, view.pos + 0.5 * unit(tgt - view.pos), home)
+    v = S.goto_velocity(ctx, view, goal, jnp.zeros(3))
+    return S.fly_velocity(ctx, view, mem, v, speed, S.heading_to(view.pos, tgt))
+
+
 @dataclass(frozen=True)
 class External(ScriptedPolicy):
     """A behaviour written outside the registry, flown like any scripted policy."""
@@ -86,12 +112,16 @@ EXTERNAL_EVADERS = (
     External("jink", "evader", "limited", fn=jink),
     External("flank", "evader", "omniscient", fn=flank),
 )
+EXTERNAL_PURSUERS = (
+    External("lead", "pursuer", "limited", fn=lead),
+    External("sentry", "pursuer", "omniscient", fn=sentry),
+)
 
 
 def opponents_of(role: str) -> list:
-    """Every registered script of `role` in both perceptions, then (evaders) the externals."""
+    """Every registered script of `role` in both perceptions, then the role's externals."""
     out = [resolve(n) for n in names(role)] + [resolve(f"{n}:omniscient") for n in names(role)]
-    return out + (list(EXTERNAL_EVADERS) if role == "evader" else [])
+    return out + list(EXTERNAL_EVADERS if role == "evader" else EXTERNAL_PURSUERS)
 
 
 def versus_all(env, policy, params, opponents, episodes, seed, randomization) -> list[dict]:
@@ -144,12 +174,12 @@ def evaluate(runs: list[str], episodes: int, seed: int) -> dict:
                             {"run": run, "member": member, "role": role, "dynamics": dyn, **row}
                         )
     base = []
-    for name in names("pursuer"):
+    for pursuer in [resolve(n) for n in names("pursuer")] + list(EXTERNAL_PURSUERS):
         for dyn, strength in (("nominal", 0.0), ("randomized", 1.0)):
             for row in versus_all(
-                env, resolve(name), None, opponents_of("evader"), episodes, seed, strength
+                env, pursuer, None, opponents_of("evader"), episodes, seed, strength
             ):
-                base.append({"member": name, "role": "pursuer", "dynamics": dyn, **row})
+                base.append({"member": pursuer.label, "role": "pursuer", "dynamics": dyn, **row})
     return {"episodes": episodes, "seed": seed, "rows": rows, "scripted_pursuers": base}
 
 
