@@ -24,10 +24,11 @@ def test_schedule_progress_zero_half_and_clamped():
 
 
 def test_values_at_ends_and_midpoint():
-    cfg = CurriculumConfig(anneal_frames=100)
+    cfg = CurriculumConfig(anneal_frames=100, spawn_speed_end=2.0)
     cur = Curriculum(cfg, nominal_fov_deg=45.0)
     v = cur.values()
     assert tuple(v) == VALUE_KEYS
+    assert v["spawn_speed"] == 0.0
     assert v["obs_half_angle"] == pytest.approx(math.pi)
     assert v["randomization"] == pytest.approx(0.0)
     assert v["opponent_speed"] == pytest.approx(0.5)
@@ -38,12 +39,14 @@ def test_values_at_ends_and_midpoint():
     assert v["randomization"] == pytest.approx(0.5)
     assert v["opponent_speed"] == pytest.approx(0.75)
     assert v["spawn_scale"] == pytest.approx(0.75)
+    assert v["spawn_speed"] == pytest.approx(1.0)
     cur.update(100)
     v = cur.values()
     assert v["obs_half_angle"] == pytest.approx(math.radians(45.0))
     assert v["randomization"] == pytest.approx(1.0)
     assert v["opponent_speed"] == pytest.approx(1.0)
     assert v["spawn_scale"] == pytest.approx(1.0)
+    assert v["spawn_speed"] == pytest.approx(2.0)
 
 
 def test_disabled_gives_end_values():

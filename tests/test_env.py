@@ -416,6 +416,33 @@ def test_spawn_scale_is_a_runtime_value():
     assert reset._cache_size() == 1
 
 
+def test_spawn_speed_is_a_runtime_value_with_uniform_directions():
+    """spawn_speed 0 starts at rest; 3 m/s gives speeds uniform in [0, 3] in directions
+    spread over the whole sphere, the same positions and headings, and no recompile."""
+    env = PursuitEvasion(EnvConfig())
+    reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
+    keys = jax.random.split(jax.random.PRNGKey(5), 2048)
+    _, rest = reset(keys, env.default_params())
+    _, moving = reset(keys, env.default_params().replace(spawn_speed=jnp.float32(3.0)))
+    assert reset._cache_size() == 1
+    assert np.all(np.asarray(rest.drones.vel) == 0.0)
+    np.testing.assert_array_equal(rest.drones.pos, moving.drones.pos)
+    np.testing.assert_array_equal(rest.drones.quat, moving.drones.quat)
+    v = np.asarray(moving.drones.vel).reshape(-1, 3)
+    speed = np.linalg.norm(v, axis=-1)
+    assert speed.max() <= 3.0 + 1e-5
+    assert np.mean(speed) == pytest.approx(1.5, abs=0.05)  # uniform magnitude
+    unit = v / speed[:, None]
+    assert np.abs(unit.mean(axis=0)).max() < 0.05  # no preferred direction
+    assert np.mean(unit[:, 2] > 0.5) == pytest.approx(0.25, abs=0.03)  # uniform cos(θ)
+    # The drones' own velocities are what the observation shows.
+    obs, _ = jax.vmap(env.reset, in_axes=(0, None))(
+        keys[:4], env.default_params().replace(spawn_speed=jnp.float32(3.0))
+    )
+    sl = env.obs_layout["own_vel"]
+    np.testing.assert_allclose(obs[:, :, sl], np.asarray(moving.drones.vel)[:4], atol=1e-6)
+
+
 def test_speed_cost_is_capped_and_crashing_never_pays():
     """A diverging drone pays w·cap per step; one horizon of the worst core costs no more
     than the terminal penalty, so a watched evader gains nothing by leaving the arena."""

@@ -45,6 +45,9 @@ class EnvParams:
     """Reward weights."""
     spawn_scale: Array = 1.0
     """Scale on `spawn_separation` for episodes started from now on (a curriculum eases it)."""
+    spawn_speed: Array = 0.0
+    """Largest initial speed (m/s) of new episodes' drones: each starts with a velocity of
+    uniform direction and magnitude in [0, spawn_speed]; 0 (evaluation) starts at rest."""
 
 
 @struct.dataclass
@@ -141,6 +144,7 @@ class PursuitEvasion:
             randomization=jnp.float32(1.0),
             reward=RewardWeights.from_config(self.cfg),
             spawn_scale=jnp.float32(1.0),
+            spawn_speed=jnp.float32(0.0),
         )
 
     @staticmethod
@@ -172,7 +176,8 @@ class PursuitEvasion:
         dyn = randomization.sample_from_uniform(u_dyn.reshape(a, -1), cfg.sim, params.randomization)
         yaw = jnp.pi * (2.0 * u_yaw - 1.0)
         zeros = jnp.zeros_like(yaw)
-        drones = sim.reset(key, cfg.sim, pos, Q.from_euler(zeros, zeros, yaw), params=dyn)
+        vel = initial_velocity(jax.random.fold_in(key, 1), a, params.spawn_speed)
+        drones = sim.reset(key, cfg.sim, pos, Q.from_euler(zeros, zeros, yaw), vel, params=dyn)
         o, m = cfg.max_opponents, self.num_evaders
         state = EnvState(
             drones=drones,
@@ -462,6 +467,19 @@ class PursuitEvasion:
     def random_actions(self, key: Array) -> Array:
         """Uniform random normalized actions (A, 4)."""
         return jax.random.uniform(key, (self.num_agents, 4), minval=-1.0, maxval=1.0)
+
+
+def initial_velocity(key: Array, agents: int, top_speed: Array) -> Array:
+    """Velocities (agents, 3) of uniform direction on the sphere and speed in [0, top_speed].
+
+    Its own draw (a key folded off the reset's), so the other initial conditions stay the
+    same whatever the speed.
+    """
+    u = jax.random.uniform(key, (agents, 3))
+    cos_t, phi = 2.0 * u[:, 0] - 1.0, 2.0 * jnp.pi * u[:, 1]
+    sin_t = jnp.sqrt(jnp.maximum(1.0 - cos_t * cos_t, 0.0))
+    unit = jnp.stack([sin_t * jnp.cos(phi), sin_t * jnp.sin(phi), cos_t], axis=-1)
+    return unit * (top_speed * u[:, 2])[:, None]
 
 
 def batch_reset(env: PursuitEvasion, key: Array, num_envs: int, params: EnvParams | None = None):

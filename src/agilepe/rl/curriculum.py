@@ -21,7 +21,7 @@ from typing import Any
 
 from agilepe.config import ConfigError, Validated, bounded, choice
 
-VALUE_KEYS = ("obs_half_angle", "randomization", "opponent_speed", "spawn_scale")
+VALUE_KEYS = ("obs_half_angle", "randomization", "opponent_speed", "spawn_scale", "spawn_speed")
 """Keys of :meth:`Curriculum.values`, in order."""
 
 
@@ -55,6 +55,11 @@ class CurriculumConfig(Validated):
     """Scale on the env's spawn_separation range at progress 0 (closer spawns: easier contact)."""
     spawn_separation_end: float = bounded(1.0, 0.0, 10.0, lo_open=True)
     """Scale on the env's spawn_separation range at progress 1."""
+    spawn_speed_start: float = bounded(0.0, 0.0, 20.0)
+    """Largest initial speed (m/s) of training episodes' drones at progress 0."""
+    spawn_speed_end: float = bounded(0.0, 0.0, 20.0)
+    """Largest initial speed (m/s) at progress 1 (and in league rounds): episodes that start
+    in motion, toward walls too, teach braking from speeds the game itself rarely reaches."""
 
 
 def _lerp(a: float, b: float, t: float) -> float:
@@ -133,6 +138,7 @@ class Curriculum:
             "randomization": _lerp(cfg.randomization_start, cfg.randomization_end, p),
             "opponent_speed": _lerp(cfg.opponent_speed_start, cfg.opponent_speed_end, p),
             "spawn_scale": _lerp(cfg.spawn_separation_start, cfg.spawn_separation_end, p),
+            "spawn_speed": _lerp(cfg.spawn_speed_start, cfg.spawn_speed_end, p),
         }
 
     def state_dict(self) -> dict[str, Any]:

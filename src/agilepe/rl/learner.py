@@ -46,6 +46,8 @@ class IterationValues:
     """Weight of the smoothness penalty (the second reward stage raises it)."""
     spawn_scale: Array = 1.0
     """Scale on the env's spawn separation range for new episodes."""
+    spawn_speed: Array = 0.0
+    """Largest initial speed (m/s) of new episodes' drones."""
 
     @classmethod
     def create(cls, values: Mapping[str, float], smooth_weight: float) -> IterationValues:
@@ -57,6 +59,7 @@ class IterationValues:
             opponent_speed=f32(values["opponent_speed"]),
             smooth_weight=f32(smooth_weight),
             spawn_scale=f32(values["spawn_scale"]),
+            spawn_speed=f32(values.get("spawn_speed", 0.0)),
         )
 
 
@@ -69,6 +72,7 @@ def apply_values(state: EnvState, values: IterationValues, num_envs: int) -> Env
         randomization=full(values.randomization),
         reward=jax.tree.map(full, w),
         spawn_scale=full(values.spawn_scale),
+        spawn_speed=full(values.spawn_speed),
     )
     return state.replace(params=params)
 
