@@ -488,6 +488,8 @@ LEAGUE_TINY = [
     "checkpoint_every=50",
     "train.checkpoint_every=50",
     "train.tensorboard=false",
+    "train.evader_opponent=scripted:flee",
+    "train.pursuer_opponent=scripted:pn",
     "regime=fsp",
 ]
 

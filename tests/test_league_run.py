@@ -45,6 +45,8 @@ TINY = [
     "eval_episodes=4",
     "checkpoint_every=1",
     "train.tensorboard=false",
+    "train.evader_opponent=scripted:flee",  # one script compiles faster than the population
+    "train.pursuer_opponent=scripted:pn",
 ]
 
 
@@ -260,6 +262,18 @@ def test_mixed_opponent_share_draws_and_scripted_arenas(env):
     _, redrawn = act(params(1.0), jax.random.PRNGKey(5), opp.reset_done(key, env, done, held))
     assert np.all(np.asarray(redrawn["script"])[: b // 2])
     np.testing.assert_array_equal(np.asarray(redrawn["script"])[b // 2 :], script[b // 2 :])
+
+
+def test_presets_warm_up_on_the_populations_and_keep_a_scripted_share_outside_sp():
+    """The league presets' warm-up plays every script of the other role; FSP and PFSP keep a
+    quarter of the arenas on them, SP (no opponent draw) none, whichever way sp is chosen."""
+    for preset in ("quick", "paper"):
+        pfsp = load_league_config(preset, "pfsp")
+        assert pfsp.train.evader_opponent == "scripted:evaders"
+        assert pfsp.train.pursuer_opponent == "scripted:pursuers"
+        assert pfsp.league.scripted_share == 0.25
+        assert load_league_config(preset, "sp").league.scripted_share == 0.0
+        assert load_league_config(preset, None, ["regime=sp"]).league.scripted_share == 0.0
 
 
 def test_scripted_episodes_stay_out_of_the_win_rates(tmp_path):

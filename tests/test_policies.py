@@ -224,3 +224,19 @@ def test_resolve_joins_scripts_into_a_population():
         resolve("scripted:flee+scripted:pn")
     with pytest.raises(Exception, match="unknown scripted policy"):
         resolve("scripted:flee+scripted:nope")
+
+
+def test_named_populations_hold_every_script_of_their_role():
+    """scripted:evaders / scripted:pursuers: every registered script of the role, named so."""
+    from agilepe.policies.scripted import POPULATIONS, names
+
+    for name, role in (("scripted:evaders", "evader"), ("scripted:pursuers", "pursuer")):
+        pop = resolve(name)
+        assert isinstance(pop, PopulationPolicy) and pop.role == role and pop.label == name
+        labels = {m.label for m in pop.members}
+        assert set(names(role)) <= labels  # every registered script, limited
+        assert len(labels) == len(pop.members)  # no member twice
+        assert labels == set(POPULATIONS[name].split("+"))
+    assert "scripted:hover:omniscient" not in {m.label for m in resolve("scripted:evaders").members}
+    with pytest.raises(Exception, match="scripted:evaders"):
+        resolve("scripted:everyone")

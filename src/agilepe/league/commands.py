@@ -39,6 +39,12 @@ def load_league_config(preset: str, regime: str | None = None, sets: list[str] |
     data = _merge({"train": train}, league)
     if regime is not None:
         data["regime"] = regime
+    final = next(
+        (s.split("=", 1)[1].strip() for s in reversed(sets or []) if s.split("=")[0] == "regime"),
+        data.get("regime", "pfsp"),
+    )
+    if final == "sp":  # the presets' scripted share is for the opponent draws SP does not have
+        data.get("league", {}).pop("scripted_share", None)
     cfg = from_dict(SelfPlayConfig, data)
     for item in sets or []:  # a train field given without its `train.` prefix: say where it is
         key = item.split("=", 1)[0].strip()

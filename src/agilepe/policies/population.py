@@ -30,6 +30,9 @@ class PopulationPolicy(Policy):
 
     members: tuple[Policy, ...]
     """At least two policies of the same role (their own params are unused: scripted ones)."""
+    name: str = ""
+    """The population's name, if it has one (`scripted:evaders`); else its label joins the
+    members' labels."""
 
     def __post_init__(self) -> None:
         roles = {m.role for m in self.members}
@@ -46,8 +49,8 @@ class PopulationPolicy(Policy):
 
     @property
     def label(self) -> str:
-        """The members' labels joined by '+' (what `resolve` reads back)."""
-        return "+".join(m.label for m in self.members)
+        """Its name, or the members' labels joined by '+' (what `resolve` reads back)."""
+        return self.name or "+".join(m.label for m in self.members)
 
     def init(self, key: Array, env: PursuitEvasion, num_envs: int) -> dict:
         """Every arena draws its member on its first step."""

@@ -132,9 +132,25 @@ class ScriptedPolicy(Policy):
         return jnp.stack(actions, axis=1), jax.tree.map(stack, *mems)
 
 
+POPULATIONS = {
+    "scripted:evaders": "+".join(
+        [f"scripted:{k}" for k in ("flee", "break", "weave", "waypoints", "spin", "hover")]
+        + [f"scripted:{k}:omniscient" for k in ("flee", "break", "weave", "waypoints")]
+    ),
+    "scripted:pursuers": "+".join(
+        [f"scripted:{k}{p}" for p in ("", ":omniscient") for k in ("pursuit", "pn", "tracker")]
+    ),
+}
+"""Named populations: every registered script of a role, in both perceptions where the
+behaviour reads the opponent (hover and spin ignore it, so their omniscient twins are left out)."""
+
+
 def resolve(name: str, cfg: S.ScriptConfig | None = None) -> Policy:
     """`scripted:<name>[:limited|:omniscient]` → the policy, several joined by '+' → their
-    population (one member per arena and episode); a clear error for anything else."""
+    population (one member per arena and episode), `scripted:evaders` / `scripted:pursuers` →
+    the named population (`POPULATIONS`); a clear error for anything else."""
+    if name in POPULATIONS:
+        return PopulationPolicy(resolve(POPULATIONS[name], cfg).members, name=name)
     if "+" in name:
         members = tuple(resolve(part.strip(), cfg) for part in name.split("+"))
         if len({m.role for m in members}) != 1:
@@ -148,7 +164,10 @@ def resolve(name: str, cfg: S.ScriptConfig | None = None) -> Policy:
         )
     key = parts[1]
     if key not in REGISTRY:
-        raise ConfigError(f"unknown scripted policy {key!r}: choose one of {', '.join(REGISTRY)}")
+        raise ConfigError(
+            f"unknown scripted policy {key!r}: choose one of {', '.join(REGISTRY)}, or a "
+            f"population: {', '.join(POPULATIONS)}"
+        )
     perception = parts[2] if len(parts) == 3 else "limited"
     if perception not in PERCEPTIONS:
         raise ConfigError(

@@ -6,6 +6,11 @@ plateau_min_iterations: 100
 eval_episodes: 512
 checkpoint_every: 50
 train:
+  # The warm-up (and the scripted share) plays every registered script of the other role in
+  # both perceptions, not one: README, "Against opponents outside the league".
+  evader_opponent: scripted:evaders
+  pursuer_opponent: scripted:pursuers
   frames: 200000000
 league:
+  scripted_share: 0.25     # fsp/pfsp: a quarter of the arenas keep playing the scripted population
   pool_capacity: 32

@@ -6,6 +6,10 @@ plateau_min_iterations: 40
 eval_episodes: 128
 checkpoint_every: 50
 train:
+  # The warm-up (and the scripted share) plays every registered script of the other role in
+  # both perceptions, not one: README, "Against opponents outside the league".
+  evader_opponent: scripted:evaders
+  pursuer_opponent: scripted:pursuers
   frames: 10000000         # warm-up budget per role
   curriculum:
     anneal_frames: 4000000
@@ -13,4 +17,5 @@ train:
     window: 30
     min_iterations: 150
 league:
+  scripted_share: 0.25     # fsp/pfsp: a quarter of the arenas keep playing the scripted population
   pool_capacity: 16
