@@ -20,6 +20,10 @@ TINY = [
     "train.refine.frames=256",
     "eval_episodes=4",
     "train.tensorboard=false",
+    # One script per role: the presets' populations compile several times slower, and their
+    # path is the league presets' test and the population tests' (test_policies).
+    "train.evader_opponent=scripted:flee",
+    "train.pursuer_opponent=scripted:pn",
 ]
 
 
@@ -30,10 +34,7 @@ def test_demo_runs_a_pfsp_league_reports_and_reruns(tmp_path, capsys):
     assert main(argv) == 0
     text = capsys.readouterr().out
     assert "PFSP league in" in text and "2 rounds" in text
-    # The default warm-up plays the whole scripted population of the other role.
-    assert (
-        "| pursuer k vs scripted:evaders |" in text and "| scripted:pursuers vs evader k |" in text
-    )
+    assert "| pursuer k vs scripted:flee |" in text and "| scripted:pn vs evader k |" in text
     assert "| iter2 |" in text and "| refined |" in text and "Nash value" in text
     assert (out / "payoff.png").stat().st_size > 10_000
     assert (out / "replay.png").stat().st_size > 10_000
