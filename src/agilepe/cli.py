@@ -357,6 +357,9 @@ def _main(argv: list[str] | None) -> int:
             from agilepe.cli_support import enable_compilation_cache
 
             enable_compilation_cache()
+        from agilepe.rl.devices import initialize_from_env
+
+        initialize_from_env()  # several hosts: before the first JAX computation
         code = args.func(args)
         sys.stdout.flush()
         return code

@@ -19,7 +19,7 @@ from agilepe.cli_support import (
 )
 from agilepe.cli_support import seed as seed_type
 from agilepe.config import ConfigError, from_dict, override
-from agilepe.rl.commands import frames_text
+from agilepe.rl.commands import default_devices, devices_text, devices_type, frames_text
 from agilepe.rl.config_train import PRESETS_DIR, _merge, presets
 
 MAX_EPISODES = 65_536
@@ -90,7 +90,7 @@ def cmd_league(args: argparse.Namespace) -> int:
                 f"{'it' if len(given) == 1 else 'them'}, or start a new league with --out"
             )
         check_run_dir(args.resume, "--resume", "league")
-        run = LeagueRun.resume(args.resume)
+        run = LeagueRun.resume(args.resume, args.devices)
         if run.done:
             print(
                 f"{run.run_dir} finished at iteration {run.iteration} ({run.round} rounds); "
@@ -102,7 +102,9 @@ def cmd_league(args: argparse.Namespace) -> int:
     else:
         if not args.out:
             raise ConfigError("--out runs/NAME is required")
-        cfg = load_league_config(args.preset or "quick", args.regime, args.set)
+        devices = default_devices(args.devices)  # recorded in league.yaml
+        sets = [*(args.set or []), f"train.devices={devices}"]
+        cfg = load_league_config(args.preset or "quick", args.regime, sets)
         check_out_dir(args.out, "--out", "league")
         run = LeagueRun.create(cfg, args.out)
     code = run_to_end(
@@ -132,7 +134,8 @@ def run_league(run, quiet: bool = False, should_stop=None, console=None) -> None
     cfg = run.cfg
     refine = cfg.train.refine
     print(
-        f"{cfg.regime} league in {run.run_dir}: warm-up, then {cfg.rounds} rounds of up to "
+        f"{cfg.regime} league in {run.run_dir} on {devices_text(cfg.train.devices)}: warm-up, "
+        f"then {cfg.rounds} rounds of up to "
         f"{cfg.round_frames / 1e6:g} M frames per role"
         + (f", then {refine.frames / 1e6:g} M of reward refinement" if refine.enabled else ""),
         file=sys.stderr,
@@ -267,6 +270,12 @@ def add_commands(sub) -> None:
         metavar="FIELD=VALUE",
         help="override a field, e.g. --set rounds=3 --set train.env.sim.actuator.thrust_delay=0.05 "
         "(`agilepe config league` lists every field)",
+    )
+    p.add_argument(
+        "--devices",
+        type=devices_type,
+        help="devices to split the arenas over (default: every device JAX sees; recorded as "
+        "train.devices); with --resume it may change: checkpoints do not depend on it",
     )
     p.add_argument("--out", help="run directory to create (absent or empty), e.g. runs/NAME")
     p.add_argument("--resume", metavar="RUN", help="continue the league in this directory")

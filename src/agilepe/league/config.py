@@ -42,6 +42,12 @@ class SelfPlayConfig(Validated):
                 f"train.ppo.num_envs = {ppo.num_envs} must be even, and each half × num_steps "
                 f"must split into minibatches = {ppo.minibatches}"
             )
+        half, k = ppo.num_envs // 2, self.train.devices
+        if k and self.regime != "sp" and half % k:
+            raise ConfigError(
+                f"train.ppo.num_envs = {ppo.num_envs}: each learner's half ({half} arenas) "
+                f"does not split over train.devices = {k}: choose a multiple of {2 * k}"
+            )
         if self.regime == "sp" and self.league.scripted_share > 0:
             raise ConfigError(
                 "league.scripted_share applies to fsp and pfsp: naive SP's arenas all play the "

@@ -39,7 +39,7 @@ one SP frame feeds both learners, so at equal frames per role SP simulates half 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import jax
@@ -56,6 +56,7 @@ from agilepe.league.pool import Pool
 from agilepe.league.strategy import Strategy, strategy_for
 from agilepe.policies import LearnedPolicy, params_from_state, policy_params, resolve
 from agilepe.rl import checkpoint as C
+from agilepe.rl import devices as D
 from agilepe.rl.checkpoint import atomic_write
 from agilepe.rl.curriculum import Plateau
 from agilepe.rl.learner import IterationValues
@@ -91,6 +92,8 @@ class LeagueRun:
         self.sides: dict[str, Side] = {}
         self.pools: dict[str, Pool] = {}
         self.strategy: Strategy = strategy_for(cfg, self.env)
+        self.devices: int | None = None
+        """A device count that replaced the stored one on resume (the warm-up follows it)."""
 
     # ----- construction --------------------------------------------------------------------
 
@@ -105,12 +108,19 @@ class LeagueRun:
         return cls(cfg, run_dir)
 
     @classmethod
-    def resume(cls, run_dir: str | Path) -> LeagueRun:
-        """Continue a league from its latest checkpoint (or its warm-up)."""
+    def resume(cls, run_dir: str | Path, devices: int | None = None) -> LeagueRun:
+        """Continue a league from its latest checkpoint (or its warm-up); `devices` replaces
+        the stored `train.devices` (checkpoints do not depend on the device count)."""
         run_dir = Path(run_dir)
         if not (run_dir / CONFIG_FILE).exists():
             raise ConfigError(f"--resume {run_dir}: no league there (no {CONFIG_FILE})")
-        run = cls(load_yaml(SelfPlayConfig, run_dir / CONFIG_FILE), run_dir)
+        cfg = load_yaml(SelfPlayConfig, run_dir / CONFIG_FILE)
+        if devices is not None and devices != cfg.train.devices:
+            cfg = _with_devices(cfg, devices)
+            if D.is_primary():
+                dump_yaml(cfg, run_dir / CONFIG_FILE)
+        run = cls(cfg, run_dir)
+        run.devices = devices
         if C.latest(run_dir) is not None:
             run._restore()
         return run
@@ -137,7 +147,7 @@ class LeagueRun:
         if C.latest(wdir) is None and not (wdir / "config.yaml").exists():
             warm = TrainRun.create(warmup_config(self.cfg), wdir)
         else:
-            warm = TrainRun.resume(wdir)
+            warm = TrainRun.resume(wdir, self.devices)
         if not warm.done:
             warm.train(on_iteration=on_iteration, should_stop=should_stop)
             if not warm.done:  # stopped: the warm-up checkpointed itself
@@ -329,6 +339,7 @@ class LeagueRun:
     def save(self, name: str, keep: int | None = None) -> Path:
         """The strategy's carries, both pools, win rates, plateaus and progress."""
         tree = {**self.strategy.carries(), "pools": {r: p.params for r, p in self.pools.items()}}
+        tree = D.for_checkpoint(tree)
         meta = {
             "format": FORMAT,
             "kind": "league",
@@ -354,9 +365,9 @@ class LeagueRun:
         if meta.get("kind") != "league" or meta.get("format") != FORMAT:
             raise C.CheckpointError(f"{self.run_dir}: not an `agilepe league` checkpoint")
         stored = from_dict(SelfPlayConfig, meta["config"])
-        if stored != self.cfg:
+        if _with_devices(stored, self.cfg.train.devices) != self.cfg:  # the count may change
             raise C.CheckpointError(f"{self.run_dir}: {CONFIG_FILE} differs from the checkpoint's")
-        warm = TrainRun.resume(self.run_dir / "warmup")
+        warm = TrainRun.resume(self.run_dir / "warmup", self.devices)
         self._build({ln.role: ln.carry.train for ln in warm.learners})
         cap = self.cfg.league.pool_capacity
         pools = {role: p.params for role, p in self.pools.items()}
@@ -370,6 +381,11 @@ class LeagueRun:
             s.plateau = Plateau.from_state_dict(m["plateau"])
             self.pools[role] = Pool.restore(tree["pools"][role], meta["pools"][role], cap)
         self.round, self.iteration = meta["round"], meta["iteration"]
+
+
+def _with_devices(cfg: SelfPlayConfig, devices: int) -> SelfPlayConfig:
+    """`cfg` with `train.devices` replaced (validated: the arenas must still split)."""
+    return replace(cfg, train=replace(cfg.train, devices=devices))
 
 
 def read_rounds(run_dir: str | Path) -> list[dict]:

@@ -19,7 +19,6 @@ from dataclasses import replace
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from agilepe.env import PursuitEvasion
@@ -29,6 +28,7 @@ from agilepe.league.config import SelfPlayConfig
 from agilepe.league.matchmaking import WinRates, outcome, sampling_probs
 from agilepe.league.pool import Pool
 from agilepe.policies import MixedOpponent, PoolOpponent, policy_params, resolve
+from agilepe.rl import devices as D
 from agilepe.rl import ppo
 from agilepe.rl.config import PPOConfig
 from agilepe.rl.joint import JointTrainer
@@ -45,6 +45,8 @@ class Strategy(ABC):
         self.env = env
         self.ppo = arena_ppo
         """The PPO config of one learner's arenas (its num_envs is what that learner plays)."""
+        self.mesh = D.arena_mesh(cfg.train.devices)
+        """The devices every trainer splits its arenas over; pools and win rates replicated."""
 
     @property
     def frames_per_iteration(self) -> int:
@@ -109,7 +111,10 @@ class SharedRollout(Strategy):
 
     def build(self, key: jax.Array, warm: dict[str, ppo.TrainState]) -> None:
         """One joint trainer on every arena."""
-        self.joint = JointTrainer(self.env, self.cfg.train.net, self.ppo, self.total_iterations)
+        D.check_arenas(self.ppo.num_envs, self.mesh)
+        self.joint = JointTrainer(
+            self.env, self.cfg.train.net, self.ppo, self.total_iterations, self.mesh
+        )
         self.carry = self.joint.init(key, warm)
 
     def train_state(self, role: Role) -> ppo.TrainState:
@@ -119,15 +124,15 @@ class SharedRollout(Strategy):
     def step(self, values, pools, win_rates) -> dict[str, dict]:
         """One shared rollout, two updates."""
         self.carry, metrics = self.joint.iteration(self.carry, values)
-        return jax.device_get(metrics)
+        return D.to_host(metrics)
 
     def carries(self) -> dict[str, Any]:
         """The joint carry (both train states and the shared arenas)."""
         return {"joint": self.carry}
 
     def restore(self, tree: dict[str, Any]) -> None:
-        """The joint carry."""
-        self.carry = tree["joint"]
+        """The joint carry, placed on the mesh."""
+        self.carry = self.joint.place(tree["joint"])
 
 
 class SplitArenas(Strategy):
@@ -150,15 +155,18 @@ class SplitArenas(Strategy):
     def build(self, key: jax.Array, warm: dict[str, ppo.TrainState]) -> None:
         """One trainer per role, each against a pool of the other role."""
         t = self.cfg.train
+        D.check_arenas(self.ppo.num_envs, self.mesh, "train.ppo.num_envs / 2 (one learner's)")
         for i, role in enumerate(ROLES):
             opp_role = other(role)
             opponent = PoolOpponent(t.policy(opp_role, deterministic=False, label=opp_role))
             if self.cfg.league.scripted_share > 0:
                 opponent = MixedOpponent(opponent, resolve(t.opponent_for(role)))
-            trainer = Trainer(self.env, role, opponent, t.net, self.ppo, self.total_iterations)
+            trainer = Trainer(
+                self.env, role, opponent, t.net, self.ppo, self.total_iterations, self.mesh
+            )
             carry = trainer.init(jax.random.fold_in(key, i))
             self.trainers[role] = trainer
-            self.carry[role] = carry.replace(train=warm[role])
+            self.carry[role] = trainer.place(carry.replace(train=warm[role]))
 
     def train_state(self, role: Role) -> ppo.TrainState:
         """The train state of `role`'s own trainer."""
@@ -177,11 +185,13 @@ class SplitArenas(Strategy):
             probs[: pool.size] = sampling_probs(x, games, self.cfg.league)
         else:
             probs[: pool.size] = 1.0 / pool.size
-        return {
+        params = {
             "pool": pool.params,
-            "probs": jnp.asarray(probs, jnp.float32),
-            "share": jnp.float32(self.cfg.league.scripted_share),
+            "probs": np.asarray(probs, np.float32),
+            "share": np.float32(self.cfg.league.scripted_share),
         }
+        # Replicated on the mesh: every device's arenas draw from the whole pool.
+        return D.place(params, D.replicated_layout(self.mesh, params))
 
     def step(self, values, pools, win_rates) -> dict[str, dict]:
         """Each learner's iteration on its own arenas."""
@@ -190,7 +200,7 @@ class SplitArenas(Strategy):
             params = self.opponent_params(role, pools[other(role)], win_rates[role])
             carry, metrics = self.trainers[role].iteration(self.carry[role], values, params)
             self.carry[role] = carry
-            out[role] = jax.device_get(metrics)
+            out[role] = D.to_host(metrics)
         return out
 
     def carries(self) -> dict[str, Any]:
@@ -198,8 +208,8 @@ class SplitArenas(Strategy):
         return dict(self.carry)
 
     def restore(self, tree: dict[str, Any]) -> None:
-        """Both trainers' carries."""
-        self.carry = {role: tree[role] for role in ROLES}
+        """Both trainers' carries, placed on the mesh."""
+        self.carry = {role: self.trainers[role].place(tree[role]) for role in ROLES}
 
     def log_fields(self, role: Role, pools: dict[str, Pool], win_rates: WinRates) -> dict:
         """The opponents' pool size and the learner's mean win rate against it."""

@@ -6,12 +6,35 @@ import argparse
 import sys
 import time
 
-from agilepe.cli_support import check_out_dir, check_run_dir, run_to_end
+from agilepe.cli_support import check_out_dir, check_run_dir, integer, run_to_end
 from agilepe.cli_support import seed as seed_type
 from agilepe.config import SECTIONS, ConfigError, require_full_paths
 from agilepe.rl.config_train import TrainConfig, load_config, presets
 
 DEFAULT_PRESET = "quick"
+MAX_DEVICES = 65_536
+"""Largest `--devices` (the bound of `train.devices`)."""
+
+devices_type = integer(0, MAX_DEVICES)
+"""argparse type of --devices: 0 (every device) or a count."""
+
+
+def devices_text(devices: int) -> str:
+    """How many devices a run splits its arenas over, and of which kind, for the start line."""
+    from agilepe.rl import devices as D
+
+    n = D.resolve_count(devices)
+    import jax
+
+    hosts = f" on {jax.process_count()} hosts" if jax.process_count() > 1 else ""
+    return f"{n} {jax.devices()[0].platform} device{'s' if n > 1 else ''}{hosts}"
+
+
+def default_devices(given: int | None) -> int:
+    """What a new run records as train.devices: `--devices`, else every device JAX sees."""
+    from agilepe.rl import devices as D
+
+    return D.available() if given is None else given
 
 
 def build_config(args: argparse.Namespace) -> TrainConfig:
@@ -23,6 +46,8 @@ def build_config(args: argparse.Namespace) -> TrainConfig:
         sets.append(f"seed={args.seed}")
     if args.frames is not None:
         sets.append(f"frames={args.frames}")
+    if getattr(args, "devices", None) is not None:
+        sets.append(f"devices={args.devices}")
     if getattr(args, "refine_frames", None) is not None:
         if args.refine_frames == 0:
             sets.append("refine.enabled=false")
@@ -172,7 +197,7 @@ def _resume(args: argparse.Namespace):
                 file=sys.stderr,
             )
             return None
-    run = TrainRun.resume(path)
+    run = TrainRun.resume(path, args.devices)
     if args.frames is not None:
         note = run.set_stage_one_frames(args.frames)
         print(f"--frames {args.frames}: {note}", file=sys.stderr)
@@ -212,6 +237,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     else:
         if not args.out:
             raise ConfigError("--out runs/NAME is required (where logs and checkpoints go)")
+        if args.devices is None:  # recorded: the run's config says what it ran on
+            args.devices = default_devices(None)
         cfg = build_config(args)
         if args.opponent:  # named as the user typed it, before anything is written
             role = "evader" if cfg.role == "pursuer" else "pursuer"
@@ -223,7 +250,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         roles = ", ".join(f"{r} vs {cfg.opponent_for(r)}" for r in cfg.roles)
         print(
             f"training {roles} in {run.run_dir} ({cfg.ppo.num_envs} arenas × {cfg.ppo.num_steps} "
-            f"steps per iteration; from iteration {run.iteration})\n{budget_text(cfg)}",
+            f"steps per iteration on {devices_text(cfg.devices)}; from iteration "
+            f"{run.iteration})\n{budget_text(cfg)}",
             file=sys.stderr,
         )
     code = train_to_end(run, args.quiet, f"agilepe train --resume {run.run_dir}")
@@ -268,6 +296,12 @@ def add_commands(sub) -> None:
         help="refinement-stage frames per role (sets refine.frames; 0 turns the stage off)",
     )
     p.add_argument("--seed", type=seed_type, help="PRNG seed")
+    p.add_argument(
+        "--devices",
+        type=devices_type,
+        help="devices to split the arenas over (default: every device JAX sees; recorded as "
+        "train.devices); with --resume it may change: checkpoints do not depend on it",
+    )
     p.add_argument("--out", help="run directory to create (absent or empty), e.g. runs/NAME")
     p.add_argument("--resume", metavar="RUN", help="continue the run in this directory")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -83,6 +83,8 @@ class TrainConfig(Validated):
     """Periodic checkpoints kept (stage and final checkpoints are always kept)."""
     tensorboard: bool = True
     """Write TensorBoard event files beside metrics.jsonl."""
+    devices: int = bounded(0, 0, 65_536)
+    """Devices the arenas are split over, data-parallel (0: every device JAX sees)."""
     env: EnvConfig = nested(EnvConfig)
     """The environment."""
     net: NetworkConfig = nested(NetworkConfig)
@@ -97,7 +99,13 @@ class TrainConfig(Validated):
     """The second reward stage."""
 
     def check(self) -> None:
-        """Cross-field rule: opponents are scripted names of the right role or directories."""
+        """Cross-field rules: opponents are scripted names of the right role or directories;
+        the arenas split evenly over the devices."""
+        if self.devices and self.ppo.num_envs % self.devices:
+            raise ConfigError(
+                f"ppo.num_envs = {self.ppo.num_envs} must be a multiple of devices = "
+                f"{self.devices}: the arenas are split evenly over the devices"
+            )
         for field, role in (("evader_opponent", "evader"), ("pursuer_opponent", "pursuer")):
             spec = getattr(self, field)
             if spec.startswith("scripted:"):

@@ -8,7 +8,8 @@ Every arena runs the current pursuer against the current evader, both sampling. 
 agents form that role's batch (its observations, actions, log-probabilities, values and
 rewards), and each role gets its own GAE and PPO update from the same frames: one simulation
 step feeds both learners. The pieces are the `rl.learner.RoleLearner`s of `rl.train.Trainer`,
-so a joint iteration is the single-learner iteration run for two roles at once.
+so a joint iteration is the single-learner iteration run for two roles at once. A `mesh`
+splits the arenas over devices exactly as in `Trainer`.
 """
 
 from __future__ import annotations
@@ -20,11 +21,13 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 from jax import Array
+from jax.sharding import Mesh
 
 from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion, reset_finished
 from agilepe.env.roles import ROLES
 from agilepe.policies.learned import action_offset
 from agilepe.policies.networks import NetworkConfig
+from agilepe.rl import devices as D
 from agilepe.rl.config import PPOConfig
 from agilepe.rl.learner import IterationValues, RoleLearner, apply_values
 
@@ -48,11 +51,33 @@ class JointTrainer:
     net: NetworkConfig
     ppo: PPOConfig
     total_iterations: int
+    mesh: Mesh | None = None
+    """Devices the arenas are split over (`rl.devices.arena_mesh`); None: the default device."""
+
+    def __post_init__(self) -> None:
+        if self.mesh is not None:
+            D.check_arenas(self.ppo.num_envs, self.mesh)
 
     @property
     def learners(self) -> dict[str, RoleLearner]:
         """Both roles' rollout and update pieces."""
-        return {role: RoleLearner(self.env, role, self.net, self.ppo) for role in ROLES}
+        return {role: RoleLearner(self.env, role, self.net, self.ppo, self.mesh) for role in ROLES}
+
+    def layout(self, carry: JointCarry) -> JointCarry | None:
+        """The carry's shardings: arenas split over the mesh, both train states replicated."""
+        if self.mesh is None:
+            return None
+        m = self.mesh
+        return JointCarry(
+            trains=D.replicated_layout(m, carry.trains),
+            env_state=D.rollout_layout(m, carry.env_state),
+            obs=D.arenas(m),
+            key=D.replicated(m),
+        )
+
+    def place(self, carry: JointCarry) -> JointCarry:
+        """`carry` (fresh, warm-started or restored) moved onto the mesh in `layout`."""
+        return carry if self.mesh is None else D.place(carry, self.layout(carry))
 
     def init(self, key: Array, trains: dict | None = None) -> JointCarry:
         """Fresh arenas; fresh networks unless `trains` ({role: TrainState}) warm-starts them."""
@@ -63,12 +88,13 @@ class JointTrainer:
                 for (role, lr), k in zip(self.learners.items(), (k_p, k_e), strict=True)
             }
         obs, state = jax.vmap(self.env.reset)(jax.random.split(k_env, self.ppo.num_envs))
-        return JointCarry(dict(trains), state, obs, key)
+        return self.place(JointCarry(dict(trains), state, obs, key))
 
     @functools.partial(jax.jit, static_argnums=0)
     def iteration(self, carry: JointCarry, values: IterationValues) -> tuple[JointCarry, dict]:
         """num_steps × num_envs shared steps, then one PPO update per role."""
         env, cfg, learners = self.env, self.ppo, self.learners
+        carry = D.constrain(carry, self.layout(carry))
         trains = carry.trains
         state = apply_values(carry.env_state, values, cfg.num_envs)
         offset = action_offset(env)
@@ -101,4 +127,5 @@ class JointTrainer:
             new[role], metrics[role] = learners[role].learn(
                 trains[role], traj[role], stats[role], k
             )
-        return JointCarry(new, state, obs, key), metrics
+        out = JointCarry(new, state, obs, key)
+        return D.constrain(out, self.layout(out)), metrics

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 from jax import Array
+from jax.sharding import Mesh
 
 from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion
 from agilepe.env.roles import Role
@@ -81,6 +82,8 @@ class RoleLearner:
     role: Role
     net: NetworkConfig
     ppo: PPOConfig
+    mesh: Mesh | None = None
+    """Devices the arenas (and so the update's samples) are split over; None: one device."""
 
     def init(self, key: Array, total_iterations: int) -> ppo.TrainState:
         """Fresh networks and optimizer for a run of `total_iterations` iterations."""
@@ -174,7 +177,7 @@ class RoleLearner:
             advantages=flat(adv),
             returns=flat(ret),
         )
-        ts, losses = ppo.update(ts, batch, key, self.net, cfg)
+        ts, losses = ppo.update(ts, batch, key, self.net, cfg, self.mesh)
         metrics = {**losses, **_episode_metrics(stats), "reward/total": jnp.mean(traj["reward"])}
         return ts, metrics
 

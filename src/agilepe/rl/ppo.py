@@ -27,6 +27,8 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 from jax import Array, lax
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
 from agilepe.policies import normalize as N
 from agilepe.policies.networks import (
@@ -225,9 +227,21 @@ def update_obs_stats(
 
 
 def update(
-    ts: TrainState, batch: Batch, key: Array, net_cfg: NetworkConfig, ppo_cfg: PPOConfig
+    ts: TrainState,
+    batch: Batch,
+    key: Array,
+    net_cfg: NetworkConfig,
+    ppo_cfg: PPOConfig,
+    mesh: Mesh | None = None,
 ) -> tuple[TrainState, dict[str, Array]]:
-    """One PPO update on a flat batch: epochs × minibatches shuffled SGD steps; (state, metrics)."""
+    """One PPO update on a flat batch: epochs × minibatches shuffled SGD steps; (state, metrics).
+
+    With a `mesh` (data parallelism, `rl.devices`) each minibatch is split over its devices:
+    each computes its share of the forward and backward pass, and the losses' means (so the
+    gradients) become all-reduces. The shuffle is the same permutation of the whole batch as on
+    one device, so k devices take the same SGD steps; it costs one exchange of samples between
+    the devices per epoch.
+    """
     cfg = ppo_cfg
     n, m = batch.logp.shape[0], cfg.minibatches
     if n % m:
@@ -288,9 +302,16 @@ def update(
         metrics["learning_rate"] = jnp.asarray(schedule(step), jnp.float32)
         return (params, opt_state, step + 1), metrics
 
+    # Without the constraint GSPMD may leave the gathered minibatches whole on every device and
+    # repeat the SGD there; a minibatch that does not split evenly is left to it.
+    spread = mesh is not None and mesh.size > 1 and (n // m) % mesh.size == 0
+
     def epoch(carry: tuple, k: Array) -> tuple[tuple, dict]:
         perm = jax.random.permutation(k, n)
         mbs = jax.tree.map(lambda x: x[perm].reshape((m, n // m) + x.shape[1:]), data)
+        if spread:
+            axis = mesh.axis_names[0]
+            mbs = lax.with_sharding_constraint(mbs, NamedSharding(mesh, P(None, axis)))
         return lax.scan(sgd_step, carry, mbs)
 
     params = {"actor": ts.actor_params, "critic": ts.critic_params}

@@ -32,6 +32,7 @@ from agilepe.env import PursuitEvasion
 from agilepe.env.roles import other
 from agilepe.policies import Policy, params_from_state, resolve
 from agilepe.rl import checkpoint as C
+from agilepe.rl import devices as D
 from agilepe.rl.config_train import TrainConfig
 from agilepe.rl.curriculum import Curriculum, Plateau
 from agilepe.rl.learner import IterationValues
@@ -165,6 +166,18 @@ def config_of(meta: dict, where: Any) -> TrainConfig:
         raise C.CheckpointError(f"{where}: its stored config is not valid here: {e}") from None
 
 
+def with_devices(cfg: TrainConfig, devices: int | None, run_dir: Path) -> TrainConfig:
+    """`cfg` with `devices` in place of its stored device count (written to config.yaml)."""
+    from dataclasses import replace
+
+    if devices is None or devices == cfg.devices:
+        return cfg
+    cfg = replace(cfg, devices=devices)  # validated again: num_envs must still split
+    if D.is_primary():
+        C.atomic_write(run_dir / CONFIG_FILE, yaml_text(cfg).encode())
+    return cfg
+
+
 def yaml_text(cfg: TrainConfig) -> str:
     """The YAML text `dump_yaml` writes for a config."""
     import yaml
@@ -230,6 +243,8 @@ class TrainRun:
 
     @staticmethod
     def _learners(cfg: TrainConfig) -> list[RoleRun]:
+        mesh = D.arena_mesh(cfg.devices)
+        D.check_arenas(cfg.ppo.num_envs, mesh)
         env = PursuitEvasion(cfg.env)
         key = jax.random.PRNGKey(cfg.seed)
         out = []
@@ -239,7 +254,7 @@ class TrainRun:
         )
         for i, role in enumerate(cfg.roles):
             opponent, opp_params = make_opponent(cfg.opponent_for(role), other(role))
-            trainer = Trainer(env, role, opponent, cfg.net, cfg.ppo, stage1 + stage2)
+            trainer = Trainer(env, role, opponent, cfg.net, cfg.ppo, stage1 + stage2, mesh)
             carry = trainer.init(jax.random.fold_in(key, i))
             cur = Curriculum(cfg.curriculum, cfg.env.fov_half_angle)
             c = cfg.convergence
@@ -262,23 +277,27 @@ class TrainRun:
         return cls(cfg, run_dir, learners, 0)
 
     @classmethod
-    def resume(cls, run_dir: str | Path) -> TrainRun:
-        """Continue a run from its latest checkpoint (or from scratch if it has none yet)."""
+    def resume(cls, run_dir: str | Path, devices: int | None = None) -> TrainRun:
+        """Continue a run from its latest checkpoint (or from scratch if it has none yet).
+
+        `devices` replaces the stored `devices` (checkpoints do not depend on the device
+        count); the new count is written to config.yaml and into the next checkpoints.
+        """
         run_dir = Path(run_dir)
         path = C.latest(run_dir)
         if path is None:
             if not (run_dir / CONFIG_FILE).exists():
                 raise ConfigError(f"--resume {run_dir}: no run there (no {CONFIG_FILE})")
-            cfg = load_yaml(TrainConfig, run_dir / CONFIG_FILE)
+            cfg = with_devices(load_yaml(TrainConfig, run_dir / CONFIG_FILE), devices, run_dir)
             return cls(cfg, run_dir, cls._learners(cfg), 0)
         _, meta = C.load(path)
-        cfg = config_of(meta, path)
+        cfg = with_devices(config_of(meta, path), devices, run_dir)
         learners = cls._learners(cfg)
         like = {ln.role: ln.carry for ln in learners}
         tree, meta = C.load(path, like=like)
         for ln in learners:
             m = meta["learners"][ln.role]
-            ln.carry = tree[ln.role]
+            ln.carry = ln.trainer.place(tree[ln.role])
             ln.stage, ln.frames, ln.stage_frames = m["stage"], m["frames"], m["stage_frames"]
             ln.converged = m["converged"]
             ln.curriculum = Curriculum.from_state_dict(
@@ -325,7 +344,7 @@ class TrainRun:
         vals, cur_log = self.values(ln)
         t0 = time.perf_counter()
         carry, metrics = ln.trainer.iteration(ln.carry, vals, ln.opp_params)
-        metrics = jax.device_get(metrics)
+        metrics = D.to_host(metrics)
         dt = time.perf_counter() - t0
         if not all(np.isfinite(metrics[k]) for k in ("policy_loss", "value_loss", "reward/total")):
             raise FloatingPointError(
@@ -365,7 +384,7 @@ class TrainRun:
             "config": to_dict(self.cfg),
             "learners": {ln.role: ln.meta() for ln in self.learners},
         }
-        tree = {ln.role: ln.carry for ln in self.learners}
+        tree = D.for_checkpoint({ln.role: ln.carry for ln in self.learners})
         path = C.save(self.run_dir, name, tree, meta, keep=keep)
         self._saved = (self.iteration, path)
         return path

@@ -10,6 +10,10 @@ others, its weights passed as data. Only the learner's agents enter the batch: t
 actions reach the learner through the environment alone. The iteration's runtime values
 (observation FOV, randomization strength, opponent speed, reward weights) are array
 arguments, so changing them never recompiles.
+
+With a `mesh` (`rl.devices.arena_mesh`) the arenas are split over its devices: `init` places
+the carry in `layout`, and the jitted iteration keeps it there (GSPMD does the rest; see
+`rl.devices`). Without one it runs on the default device, as a 1-device mesh does.
 """
 
 from __future__ import annotations
@@ -21,12 +25,14 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 from jax import Array
+from jax.sharding import Mesh
 
 from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion, reset_finished
 from agilepe.env.roles import Role
 from agilepe.policies.base import Memory, Policy
 from agilepe.policies.learned import action_offset
 from agilepe.policies.networks import NetworkConfig
+from agilepe.rl import devices as D
 from agilepe.rl import ppo
 from agilepe.rl.config import PPOConfig
 from agilepe.rl.learner import IterationValues, RoleLearner, apply_values
@@ -53,19 +59,42 @@ class Trainer:
     net: NetworkConfig
     ppo: PPOConfig
     total_iterations: int
+    mesh: Mesh | None = None
+    """Devices the arenas are split over (`rl.devices.arena_mesh`); None: the default device."""
+
+    def __post_init__(self) -> None:
+        if self.mesh is not None:
+            D.check_arenas(self.ppo.num_envs, self.mesh)
 
     @property
     def learner(self) -> RoleLearner:
         """The learning role's rollout and update pieces."""
-        return RoleLearner(self.env, self.role, self.net, self.ppo)
+        return RoleLearner(self.env, self.role, self.net, self.ppo, self.mesh)
+
+    def layout(self, carry: Carry) -> Carry | None:
+        """The carry's shardings: arenas split over the mesh, learning state replicated."""
+        if self.mesh is None:
+            return None
+        m = self.mesh
+        return Carry(
+            train=D.replicated_layout(m, carry.train),
+            env_state=D.rollout_layout(m, carry.env_state),
+            obs=D.arenas(m),
+            opp_memory=D.rollout_layout(m, carry.opp_memory),
+            key=D.replicated(m),
+        )
+
+    def place(self, carry: Carry) -> Carry:
+        """`carry` (fresh, or restored from a checkpoint) moved onto the mesh in `layout`."""
+        return carry if self.mesh is None else D.place(carry, self.layout(carry))
 
     def init(self, key: Array) -> Carry:
-        """Fresh networks, optimizer, arenas and opponent memory."""
+        """Fresh networks, optimizer, arenas and opponent memory (placed on the mesh)."""
         k_net, k_env, k_opp, key = jax.random.split(key, 4)
         ts = self.learner.init(k_net, self.total_iterations)
         obs, state = jax.vmap(self.env.reset)(jax.random.split(k_env, self.ppo.num_envs))
         memory = self.opponent.init(k_opp, self.env, self.ppo.num_envs)
-        return Carry(ts, state, obs, memory, key)
+        return self.place(Carry(ts, state, obs, memory, key))
 
     @functools.partial(jax.jit, static_argnums=0)
     def iteration(
@@ -73,6 +102,7 @@ class Trainer:
     ) -> tuple[Carry, dict]:
         """Collect num_steps × num_envs steps, then one PPO update."""
         env, lr = self.env, self.learner
+        carry = D.constrain(carry, self.layout(carry))
         ts = carry.train
         state = apply_values(carry.env_state, values, self.ppo.num_envs)
 
@@ -113,4 +143,5 @@ class Trainer:
                 "in_fov_rate": stats["in_fov_rate"],
                 "opponent": stats["opponent"],
             }
-        return Carry(ts, state, obs, memory, key), metrics
+        out = Carry(ts, state, obs, memory, key)
+        return D.constrain(out, self.layout(out)), metrics
