@@ -16,6 +16,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
+from jax.sharding import Mesh
 
 from agilepe.env import PursuitEvasion
 from agilepe.eval.match import play
@@ -39,10 +40,12 @@ def payoff_matrix(
     scripted_pursuer: str | None = "scripted:pn",
     scripted_evader: str | None = "scripted:flee",
     randomization: float = 0.0,
+    mesh: Mesh | None = None,
 ) -> dict:
     """In-FOV rates (rows pursuers, columns evaders), labels, and the learned block's Nash.
 
-    `pools` maps role → (LearnedPolicy, Pool). Deterministic actions, nominal FOV.
+    `pools` maps role → (LearnedPolicy, Pool). Deterministic actions, nominal FOV. A `mesh`
+    splits each batched match's episodes over its devices (`eval.match.play`).
     """
     (p_pol, p_pool), (e_pol, e_pool) = pools["pursuer"], pools["evader"]
     p_opp = PoolOpponent(replace(p_pol, deterministic=True))
@@ -64,6 +67,7 @@ def payoff_matrix(
         evader_params={"pool": e_pool.params, "index": ei},
         env_params=params,
         ic_period=episodes,
+        mesh=mesh,
     )
     block = _mean_by(r["in_fov_rate"], pi * E + ei, P * E).reshape(P, E)
     rows = [m["name"] for m in p_pool.members()]
@@ -84,6 +88,7 @@ def payoff_matrix(
                 episodes,
                 env_params=params,
                 pursuer_params={"pool": p_pool.params, "index": np.full(episodes, i)},
+                mesh=mesh,
             )
             matrix[i, E] = float(np.mean(r["in_fov_rate"]))
         cols.append(scripted_evader)
@@ -97,6 +102,7 @@ def payoff_matrix(
                 episodes,
                 env_params=params,
                 evader_params={"pool": e_pool.params, "index": np.full(episodes, j)},
+                mesh=mesh,
             )
             matrix[P, j] = float(np.mean(r["in_fov_rate"]))
         rows.append(scripted_pursuer)
@@ -108,6 +114,7 @@ def payoff_matrix(
             key,
             episodes,
             env_params=params,
+            mesh=mesh,
         )
         matrix[P, E] = float(np.mean(r["in_fov_rate"]))
     nash = solve_zero_sum(block)
@@ -136,6 +143,7 @@ def versus_pool(
     episodes: int,
     seed: int = 0,
     randomization: float = 0.0,
+    mesh: Mesh | None = None,
 ) -> np.ndarray:
     """The pursuer's in-FOV rate (members, episodes) of `policy` (with `params`) against each
     of the first `members` members of a stacked pool of the other role.
@@ -158,6 +166,7 @@ def versus_pool(
         evader_params=e_params,
         env_params=env.default_params().replace(randomization=np.float32(randomization)),
         ic_period=episodes,
+        mesh=mesh,
     )
     return r["in_fov_rate"].reshape(members, episodes)
 

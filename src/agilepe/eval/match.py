@@ -15,9 +15,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
+from jax.sharding import Mesh
 
 from agilepe.env.pursuit_evasion import EnvParams, PursuitEvasion, select_arenas
 from agilepe.policies.base import Policy
+from agilepe.rl import devices as D
 
 METRICS = ("in_fov_rate", "capture", "out_of_bounds", "mean_distance", "smoothness", "length")
 """Per-episode results `play` returns (plus pursuer_oob, evader_oob, collision, and each
@@ -36,8 +38,12 @@ def play(
     env_params: EnvParams | None = None,
     record: int = 0,
     ic_period: int | None = None,
+    mesh: Mesh | None = None,
 ) -> dict[str, np.ndarray]:
     """Per-episode results (episodes,) of `episodes` arenas, each playing one episode.
+
+    With a `mesh` of k devices (`rl.devices.arena_mesh`) whose size divides `episodes`, the
+    arenas are split over its devices (the results equal one device's up to float rounding).
 
     `ic_period` = k makes arena a start like arena a mod k (blocks of pairs that share initial
     conditions with a k-episode match of the same key). `record` > 0 also returns the trajectories of the first `record` arenas under "trajectory"
@@ -49,18 +55,30 @@ def play(
     period = episodes if ic_period is None else ic_period
     if period < 1 or episodes % period:
         raise ValueError(f"ic_period = {ic_period} must divide episodes = {episodes}")
+    if mesh is not None and (mesh.size == 1 or episodes % mesh.size):
+        mesh = None  # nothing to split, or arenas that do not split evenly: one device
     out = _play(
-        env, pursuer, evader, key, episodes, pursuer_params, evader_params, params, record, period
+        env,
+        pursuer,
+        evader,
+        key,
+        episodes,
+        pursuer_params,
+        evader_params,
+        params,
+        record,
+        period,
+        mesh,
     )
-    out = jax.device_get(out)
+    out = D.to_host(out)
     result = {k: np.asarray(v) for k, v in out.items() if k != "trajectory"}
     if record:
         result["trajectory"] = {k: np.asarray(v) for k, v in out["trajectory"].items()}
     return result
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1, 2, 4, 8, 9))
-def _play(env, pursuer, evader, key, episodes, p_params, e_params, params, record, period):
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 4, 8, 9, 10))
+def _play(env, pursuer, evader, key, episodes, p_params, e_params, params, record, period, mesh):
     k_reset, k_p, k_e, k_run = jax.random.split(key, 4)
     reset_keys = jnp.tile(jax.random.split(k_reset, period), (episodes // period, 1))
     obs, state = jax.vmap(lambda k: env.reset(k, params))(reset_keys)
@@ -120,6 +138,8 @@ def _play(env, pursuer, evader, key, episodes, p_params, e_params, params, recor
     steps = env.cfg.episode_steps
     keys = jax.random.split(k_run, steps)
     carry = (obs, state, mem_p, mem_e, zeros_b, result0, du0)
+    if mesh is not None:  # every per-arena value split along the arenas; the scan keeps it
+        carry = D.constrain(carry, D.rollout_layout(mesh, carry))
     (_, state, _, _, _, result, du), rec = jax.lax.scan(step, carry, (keys, jnp.arange(steps)))
     per_step = du["sum"] / jnp.maximum(du["n"], 1.0)[:, None]
     result["pursuer_du"] = per_step[:, :n].mean(axis=1)

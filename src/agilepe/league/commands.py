@@ -71,6 +71,7 @@ def cmd_league(args: argparse.Namespace) -> int:
     from agilepe.league.report import report_markdown
     from agilepe.league.run import LeagueRun
     from agilepe.rl import checkpoint as C
+    from agilepe.rl import devices as D
 
     if args.resume:
         given = [
@@ -89,8 +90,9 @@ def cmd_league(args: argparse.Namespace) -> int:
                 f"league.yaml): {', '.join(given)} cannot change it. Drop "
                 f"{'it' if len(given) == 1 else 'them'}, or start a new league with --out"
             )
-        check_run_dir(args.resume, "--resume", "league")
-        run = LeagueRun.resume(args.resume, args.devices)
+        resume = D.process_dir(args.resume)  # several hosts: process I > 0 has its own copy
+        check_run_dir(resume, "--resume", "league")
+        run = LeagueRun.resume(resume, args.devices)
         if run.done:
             print(
                 f"{run.run_dir} finished at iteration {run.iteration} ({run.round} rounds); "
@@ -105,8 +107,9 @@ def cmd_league(args: argparse.Namespace) -> int:
         devices = default_devices(args.devices)  # recorded in league.yaml
         sets = [*(args.set or []), f"train.devices={devices}"]
         cfg = load_league_config(args.preset or "quick", args.regime, sets)
-        check_out_dir(args.out, "--out", "league")
-        run = LeagueRun.create(cfg, args.out)
+        out = D.process_dir(args.out)
+        check_out_dir(out, "--out", "league")
+        run = LeagueRun.create(cfg, out)
     code = run_to_end(
         lambda should_stop: run_league(run, quiet=args.quiet, should_stop=should_stop),
         lambda: run.done,
@@ -190,6 +193,8 @@ def crosseval_league(run_dir, episodes: int, seed: int = 0, randomization: float
         raise ConfigError(f"--episodes = {episodes}: must be in [1, {MAX_EPISODES}]")
     cfg, pools = load_pools(run_dir)
     env = PursuitEvasion(cfg.train.env)
+    from agilepe.rl.devices import arena_mesh
+
     result = payoff_matrix(
         env,
         pools,
@@ -198,6 +203,7 @@ def crosseval_league(run_dir, episodes: int, seed: int = 0, randomization: float
         scripted_pursuer=cfg.train.pursuer_opponent,
         scripted_evader=cfg.train.evader_opponent,
         randomization=randomization,
+        mesh=arena_mesh(0),  # every device JAX sees; results do not depend on the count
     )
     return cfg, env, pools, result
 

@@ -317,6 +317,7 @@ class LeagueRun:
                 pursuer_params=players["pursuer"][1],
                 evader_params=players["evader"][1],
                 env_params=params,
+                mesh=self.strategy.mesh,
             )
             row[role] = {"opponent": spec, **summarize(res, env.cfg.sim.control_dt)}
             row[role]["frames"] = self.sides[role].frames
@@ -328,6 +329,7 @@ class LeagueRun:
                 key,
                 self.cfg.eval_episodes,
                 env_params=params,
+                mesh=self.strategy.mesh,
             )
             row["scripted"] = summarize(res, env.cfg.sim.control_dt)
         path = self.run_dir / ROUNDS_FILE
@@ -381,6 +383,7 @@ class LeagueRun:
             s.plateau = Plateau.from_state_dict(m["plateau"])
             self.pools[role] = Pool.restore(tree["pools"][role], meta["pools"][role], cap)
         self.round, self.iteration = meta["round"], meta["iteration"]
+        D.check_same_everywhere(self.iteration, "league iteration")
 
 
 def _with_devices(cfg: SelfPlayConfig, devices: int) -> SelfPlayConfig:

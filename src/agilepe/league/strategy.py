@@ -238,6 +238,7 @@ class SplitArenas(Strategy):
                 league.initial_episodes,
                 seed=t.seed + 1000 + round_index,
                 randomization=randomization,
+                mesh=self.mesh,
             )
             wins = outcome(rates.reshape(-1), league, role).reshape(rates.shape)
             self.held[role] = [float(x) for x in wins.mean(axis=1)]

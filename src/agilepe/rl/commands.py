@@ -178,7 +178,9 @@ def _resume(args: argparse.Namespace):
             "(only --frames, the stage-one budget, may change on resume), or start a new run "
             "with --out"
         )
-    path = check_run_dir(args.resume, "--resume", "train")
+    from agilepe.rl import devices as D
+
+    path = check_run_dir(D.process_dir(args.resume), "--resume", "train")
     latest = C.latest(path)
     if latest is not None:  # a finished run is told so without building its trainers
         _, meta = C.load(latest)
@@ -243,8 +245,11 @@ def cmd_train(args: argparse.Namespace) -> int:
         if args.opponent:  # named as the user typed it, before anything is written
             role = "evader" if cfg.role == "pursuer" else "pursuer"
             load_spec(args.opponent, role, deterministic=False, flag="--opponent")
-        check_out_dir(args.out, "--out", "train")
-        run = TrainRun.create(cfg, args.out)
+        from agilepe.rl import devices as D
+
+        out = D.process_dir(args.out)  # several hosts: process I > 0 keeps OUT.process-I
+        check_out_dir(out, "--out", "train")
+        run = TrainRun.create(cfg, out)
     cfg = run.cfg
     if not args.quiet:
         roles = ", ".join(f"{r} vs {cfg.opponent_for(r)}" for r in cfg.roles)

@@ -148,8 +148,31 @@ def for_checkpoint(tree: Any) -> Any:
 
 
 def is_primary() -> bool:
-    """True in the process that writes files (process 0; the only one on a single host)."""
+    """True in process 0 (the only one on a single host): the one whose run directory is the
+    run's, and the one that writes shared outputs."""
     return jax.process_index() == 0
+
+
+def process_dir(path: str | os.PathLike) -> str:
+    """Where this process keeps its copy of a run: `path` in process 0, `path.process-I` in
+    process I > 0. Every process writes the same files (gathered state, same metrics), so
+    hosts need no shared disk, and a shared one sees no two writers of one file."""
+    i = jax.process_index()
+    return os.fspath(path) if i == 0 else f"{os.fspath(path)}.process-{i}"
+
+
+def check_same_everywhere(value: int, what: str) -> None:
+    """ConfigError unless every process holds the same `value` (e.g. a resumed iteration)."""
+    if jax.process_count() == 1:
+        return
+    from jax.experimental import multihost_utils
+
+    values = np.asarray(multihost_utils.process_allgather(np.int64(value)))
+    if np.any(values != values[0]):
+        raise ConfigError(
+            f"the processes resumed different {what}s ({', '.join(map(str, values))}): every "
+            "host's copy of the run must hold the same latest checkpoint"
+        )
 
 
 def initialize_from_env(environ: os._Environ | dict | None = None) -> bool:

@@ -305,6 +305,7 @@ class TrainRun:
             )
             ln.plateau = Plateau.from_state_dict(m["plateau"])
         run = cls(cfg, run_dir, learners, int(meta["iteration"]))
+        D.check_same_everywhere(run.iteration, "iteration")  # several hosts: one state
         run._saved = (run.iteration, path)
         return run
 
