@@ -186,3 +186,20 @@ def test_initialize_from_env_reads_the_variables():
     with pytest.raises(ConfigError, match=r"AGILEPE_PROCESS_ID = 2 must be in \[0"):
         D.initialize_from_env(bad)
     assert D.process_dir("runs/x") == "runs/x"  # process 0 keeps the run itself
+
+
+def test_cli_records_the_device_count_in_the_run_config(tmp_path, monkeypatch):
+    import yaml
+
+    from agilepe.cli import main
+    from agilepe.rl import commands
+
+    from agilepe.rl.run import TrainRun
+
+    # The command as it is, up to the run's directory: no trainers built, nothing trained.
+    monkeypatch.setattr(TrainRun, "_learners", staticmethod(lambda cfg: []))
+    monkeypatch.setattr(commands, "train_to_end", lambda *a: 0)
+    sets = ["--set", "train.ppo.num_envs=8", "--set", "train.ppo.minibatches=1"]
+    assert main(["train", "--quiet", *sets, "--out", str(tmp_path / "r")]) == 0
+    stored = yaml.safe_load((tmp_path / "r" / "config.yaml").read_text())
+    assert stored["devices"] == 1  # the default, every device JAX sees, as a number
