@@ -193,7 +193,6 @@ def test_cli_records_the_device_count_in_the_run_config(tmp_path, monkeypatch):
 
     from agilepe.cli import main
     from agilepe.rl import commands
-
     from agilepe.rl.run import TrainRun
 
     # The command as it is, up to the run's directory: no trainers built, nothing trained.
