@@ -79,13 +79,16 @@ def single() -> dict:
     """1 and 2 devices, the same 8 arenas; each iteration-2 checkpoint resumed on the other."""
     facts: dict = {"devices": {}}
     for name, devices in (("one", 1), ("two", 2)):
+        t0 = time.perf_counter()
         run = TrainRun.create(config(devices), OUT / name)
+        facts[f"{name}_create_seconds"] = time.perf_counter() - t0
         save(f"{name}_init", leaves(run))
         t0 = time.perf_counter()
         run.train(max_iterations=ITERATIONS)
         facts[f"{name}_seconds"] = time.perf_counter() - t0
         facts["devices"][name] = devices_of(run)
         save(name, leaves(run))
+    t0 = time.perf_counter()
     for name, devices in (("one", 2), ("two", 1), ("two", 2)):
         where = OUT / f"{name}_on{devices}"
         shutil.copytree(OUT / name, where)
@@ -96,7 +99,10 @@ def single() -> dict:
         save(f"{name}_on{devices}_loaded", {**leaves(run), **leaves(run, "env_state")})
         run.train(max_iterations=1)
         save(f"{name}_on{devices}", leaves(run))
+    facts["resume_seconds"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     facts["play"] = play_on_both()
+    facts["play_seconds"] = time.perf_counter() - t0
     return facts
 
 

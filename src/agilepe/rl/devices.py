@@ -24,6 +24,7 @@ import os
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
@@ -81,9 +82,15 @@ def check_arenas(num_envs: int, mesh: Mesh, field: str = "train.ppo.num_envs") -
         )
 
 
-def arenas(mesh: Mesh) -> NamedSharding:
-    """Leading (arena) axis split over the mesh, the other axes whole."""
-    return NamedSharding(mesh, P(AXIS))
+def arenas(mesh: Mesh, size: int = 1) -> NamedSharding:
+    """Leading (arena) axis split over the mesh, the other axes whole, for an array of `size`
+    elements.
+
+    On one device, and for empty arrays (an arena without obstacles holds (B, 0, 4)), that is
+    the replicated sharding: the one XLA gives such outputs back, so the carry an iteration
+    returns has the layout it was given and the next call does not compile again.
+    """
+    return NamedSharding(mesh, P(AXIS) if mesh.size > 1 and size > 0 else P())
 
 
 def replicated(mesh: Mesh) -> NamedSharding:
@@ -93,8 +100,7 @@ def replicated(mesh: Mesh) -> NamedSharding:
 
 def rollout_layout(mesh: Mesh, tree: Any) -> Any:
     """`tree`'s shape of shardings: every leaf split along its leading (arena) axis."""
-    s = arenas(mesh)
-    return jax.tree.map(lambda _: s, tree)
+    return jax.tree.map(lambda x: arenas(mesh, int(np.prod(np.shape(x)))), tree)
 
 
 def replicated_layout(mesh: Mesh, tree: Any) -> Any:
@@ -103,11 +109,25 @@ def replicated_layout(mesh: Mesh, tree: Any) -> Any:
     return jax.tree.map(lambda _: s, tree)
 
 
+def strong(tree: Any) -> Any:
+    """`tree` with weakly typed arrays made ordinary arrays of the same dtype (same values).
+
+    A checkpoint restores every array strongly typed; a carry whose leaves were weak (a
+    Python scalar folded into a float32 array) would make the next call compile again.
+    """
+
+    def one(x: Any) -> Any:
+        return jnp.asarray(x, dtype=x.dtype) if getattr(x, "weak_type", False) else x
+
+    return jax.tree.map(one, tree)
+
+
 def constrain(tree: Any, layout: Any) -> Any:
-    """Inside jit: tell GSPMD the layout `tree` must have (a no-op when `layout` is None)."""
+    """Inside jit: `tree` strongly typed, in the layout GSPMD must give it (unchanged when
+    `layout` is None)."""
     if layout is None:
         return tree
-    return jax.lax.with_sharding_constraint(tree, layout)
+    return jax.lax.with_sharding_constraint(strong(tree), layout)
 
 
 def place(tree: Any, layout: Any) -> Any:
@@ -116,6 +136,7 @@ def place(tree: Any, layout: Any) -> Any:
     One process: `jax.device_put`, bits unchanged. Several: every process holds the same full
     value (same seed, same checkpoint), and each keeps the shards of its own devices.
     """
+    tree = strong(tree)
     if jax.process_count() == 1:
         return jax.device_put(tree, layout)
 

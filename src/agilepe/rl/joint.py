@@ -71,7 +71,7 @@ class JointTrainer:
         return JointCarry(
             trains=D.replicated_layout(m, carry.trains),
             env_state=D.rollout_layout(m, carry.env_state),
-            obs=D.arenas(m),
+            obs=D.arenas(m, carry.obs.size),
             key=D.replicated(m),
         )
 

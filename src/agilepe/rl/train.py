@@ -79,7 +79,7 @@ class Trainer:
         return Carry(
             train=D.replicated_layout(m, carry.train),
             env_state=D.rollout_layout(m, carry.env_state),
-            obs=D.arenas(m),
+            obs=D.arenas(m, carry.obs.size),
             opp_memory=D.rollout_layout(m, carry.opp_memory),
             key=D.replicated(m),
         )
