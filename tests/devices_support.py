@@ -3,11 +3,13 @@ and the multi-process runtime must be chosen before JAX is imported.
 
     python devices_support.py single OUT            # 2 forced host devices, one process
     python devices_support.py multi OUT PORT ID     # one of 2 processes, 1 device each
+    python devices_support.py play OUT              # 2 forced host devices
 
 `single` trains the same tiny run on 1 and on 2 devices (3 iterations, a checkpoint at 2) and
 resumes each checkpoint on the other count; `multi` trains the 2-device run as two processes
-under `jax.distributed` on the loopback (gloo collectives). Each writes `.npz` files of
-parameters and carries plus a `NAME.json` of facts about the run into OUT.
+under `jax.distributed` on the loopback (gloo collectives); `play` plays one match on 1 and on
+2 devices. Each writes `.npz` files of parameters and carries and a `MODE.json` of facts
+about the run into OUT.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ MODE = sys.argv[1]
 OUT = Path(sys.argv[2])
 os.environ["XLA_FLAGS"] = (
     os.environ.get("XLA_FLAGS", "")
-    + f" --xla_force_host_platform_device_count={2 if MODE == 'single' else 1}"
+    + f" --xla_force_host_platform_device_count={1 if MODE == 'multi' else 2}"
 )
 
 import jax  # noqa: E402
@@ -100,9 +102,6 @@ def single() -> dict:
         run.train(max_iterations=1)
         save(f"{name}_on{devices}", leaves(run))
     facts["resume_seconds"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    facts["play"] = play_on_both()
-    facts["play_seconds"] = time.perf_counter() - t0
     return facts
 
 
@@ -139,6 +138,8 @@ if __name__ == "__main__":
     OUT.mkdir(parents=True, exist_ok=True)
     if MODE == "single":
         facts = single()
+    elif MODE == "play":
+        facts = play_on_both()
     else:
         facts = multi(sys.argv[3], int(sys.argv[4]))
     if D.is_primary():

@@ -2,7 +2,8 @@
 
 The multi-device runs happen in fresh processes (tests/devices_support.py): the device count
 (`--xla_force_host_platform_device_count`) and the multi-process runtime must be set before JAX
-is imported, and this process has one device.
+is imported, and this process has one device. The 1- and 2-device runs (one process, about
+50 s) are part of `make test`; the two-process run and the split match are marked slow.
 
 Tolerance. Two devices compute the same update as one device with the same total arenas,
 except for the association of float32 additions: each device sums its half of every batch
@@ -63,18 +64,23 @@ def _params(tree: dict) -> dict:
     return {k: v for k, v in tree.items() if "_params" in k}
 
 
-@pytest.fixture(scope="module")
-def single(tmp_path_factory) -> tuple[Path, dict]:
-    """The 1- and 2-device runs and their cross-count resumes (one subprocess)."""
-    out = tmp_path_factory.mktemp("devices")
+def _run(args: list[str]) -> None:
+    """devices_support.py with `args`, in a fresh process; its stderr on failure."""
     proc = subprocess.run(
-        [sys.executable, str(SUPPORT), "single", str(out)],
+        [sys.executable, str(SUPPORT), *args],
         env=_env(),
         capture_output=True,
         text=True,
         timeout=900,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
+
+
+@pytest.fixture(scope="module")
+def single(tmp_path_factory) -> tuple[Path, dict]:
+    """The 1- and 2-device runs and their cross-count resumes (one subprocess)."""
+    out = tmp_path_factory.mktemp("devices")
+    _run(["single", str(out)])
     return out, json.loads((out / "single.json").read_text())
 
 
@@ -104,9 +110,11 @@ def test_a_checkpoint_resumes_on_another_device_count(single):
     assert _max_diff(_load(out, "one_on2"), _load(out, "one")) <= ATOL
 
 
-def test_a_match_split_over_devices_gives_the_same_episodes(single):
-    _, facts = single
-    one, two = np.asarray(facts["play"]["one"]), np.asarray(facts["play"]["two"])
+@pytest.mark.slow  # its own process and two more compiled matches: about 20 s
+def test_a_match_split_over_devices_gives_the_same_episodes(tmp_path):
+    _run(["play", str(tmp_path)])
+    facts = json.loads((tmp_path / "play.json").read_text())
+    one, two = np.asarray(facts["one"]), np.asarray(facts["two"])
     assert one.shape == (8,) and one.std() > 0  # episodes that differ, not one repeated
     np.testing.assert_allclose(two, one, rtol=0, atol=ATOL)
 
@@ -117,6 +125,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow  # two more processes, each compiling the run: about 70 s on the busy 2 cores
 def test_two_processes_equal_one_process_with_two_devices(single, tmp_path):
     """Two processes of one CPU device each, joined by jax.distributed on the loopback (gloo
     collectives), each stepping its own 4 arenas: the parameters of the 2-device run exactly.
