@@ -72,6 +72,11 @@ def save(name: str, arrays: dict[str, np.ndarray]) -> None:
         np.savez(OUT / f"{name}.npz", **arrays)
 
 
+def run_obs(run: TrainRun):
+    """The pursuer's current observations (B, A, D)."""
+    return run.learners[0].carry.obs
+
+
 def devices_of(run: TrainRun) -> int:
     """Devices the run's arenas are on (from the observations' sharding)."""
     return len(run.learners[0].carry.obs.sharding.device_set)
@@ -86,7 +91,9 @@ def single() -> dict:
         facts[f"{name}_create_seconds"] = time.perf_counter() - t0
         save(f"{name}_init", leaves(run))
         t0 = time.perf_counter()
-        run.train(max_iterations=ITERATIONS)
+        run.train(max_iterations=1)  # the first rollout plays the same initial networks
+        save(f"{name}_rollout1", {**leaves(run, "env_state"), "obs": D.to_host(run_obs(run))})
+        run.train(max_iterations=ITERATIONS - 1)
         facts[f"{name}_seconds"] = time.perf_counter() - t0
         facts["devices"][name] = devices_of(run)
         save(name, leaves(run))

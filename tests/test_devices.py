@@ -11,7 +11,8 @@ mean (PPO losses, hence gradients, and the running normalizer statistics) and an
 adds the halves. Measured after 3 iterations of the tiny run: parameters differ by at most
 6e-8 in absolute value (float32 rounding of values of order 0.1), 2e-5 of how far training
 moved them. The tests allow 1e-6, and require the difference to be below 1e-3 of the movement,
-so a wrong gradient average (a sum, or one device's half) fails them.
+so a wrong gradient average (a sum, or one device's half) fails them. The rollouts themselves
+are the same bits on either count.
 """
 
 from __future__ import annotations
@@ -92,6 +93,9 @@ def test_two_devices_equal_one_device_with_the_same_arenas(single):
     assert moved > 1e-3  # training moved the parameters: the comparison is not vacuous
     diff = _max_diff(one, two)  # every leaf: parameters, Adam moments, statistics, step
     assert diff <= ATOL and diff <= 1e-3 * moved, (diff, moved)
+    # Stepping and sampling do not depend on the split (partitionable threefry keys): after
+    # the first rollout, which plays the same initial networks, every arena is the same bits.
+    assert _max_diff(_load(out, "one_rollout1"), _load(out, "two_rollout1")) == 0.0
 
 
 def test_a_checkpoint_resumes_on_another_device_count(single):
