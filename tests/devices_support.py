@@ -4,11 +4,12 @@ and the multi-process runtime must be chosen before JAX is imported.
     python devices_support.py single OUT            # 2 forced host devices, one process
     python devices_support.py multi OUT PORT ID     # one of 2 processes, 1 device each
     python devices_support.py play OUT              # 2 forced host devices
+    python devices_support.py league OUT            # 2 forced host devices
 
 `single` trains the same tiny run on 1 and on 2 devices (3 iterations, a checkpoint at 2) and
 resumes each checkpoint on the other count; `multi` trains the 2-device run as two processes
 under `jax.distributed` on the loopback (gloo collectives); `play` plays one match on 1 and on
-2 devices. Each writes `.npz` files of parameters and carries and a `MODE.json` of facts
+2 devices; `league` trains a tiny FSP league on 1 and on 2 devices. Each writes `.npz` files of parameters and carries and a `MODE.json` of facts
 about the run into OUT.
 """
 
@@ -125,6 +126,52 @@ def play_on_both() -> dict:
     return {"one": one.tolist(), "two": two.tolist()}
 
 
+LEAGUE = [
+    "train.ppo.num_envs=32",
+    "train.ppo.num_steps=16",
+    "train.ppo.minibatches=2",
+    "train.net.actor_hidden=[32, 32]",
+    "train.net.critic_hidden=[32, 32]",
+    "train.frames=512",
+    "train.curriculum.anneal_frames=256",
+    "train.refine.enabled=false",
+    "round_frames=512",
+    "rounds=1",
+    "eval_episodes=4",
+    "league.scripted_share=0.25",
+    "train.tensorboard=false",
+]
+"""A tiny FSP league: a warm-up iteration per role, one round of two iterations per learner,
+each learner's 16 arenas against its pool mixed with the scripted opponent."""
+
+
+def league() -> dict:
+    """The tiny league on 1 and on 2 devices: every pool member of the finished leagues."""
+    from agilepe.league.commands import load_league_config
+    from agilepe.league.run import LeagueRun, read_rounds
+
+    facts: dict = {}
+    for name, devices in (("one", 1), ("two", 2)):
+        cfg = load_league_config("quick", "fsp", [*LEAGUE, f"train.devices={devices}"])
+        run = LeagueRun.create(cfg, OUT / f"league_{name}")
+        run.train()
+        assert run.done, run.round
+        pools = {}
+        for role, pool in run.pools.items():
+            flat = jax.tree_util.tree_leaves_with_path(D.to_host(pool.params))
+            pools.update({f"{role}{jax.tree_util.keystr(p)}": np.asarray(x) for p, x in flat})
+        save(f"league_{name}", pools)
+        carry = run.strategy.carry["pursuer"]
+        facts[name] = {
+            "members": {role: pool.names() for role, pool in run.pools.items()},
+            "iteration": run.iteration,
+            # the per-arena pool draws live with their arenas
+            "draws_on": len(carry.opp_memory["index"].sharding.device_set),
+            "rounds": read_rounds(run.run_dir),
+        }
+    return facts
+
+
 def multi(port: str, process_id: int) -> dict:
     """The 2-device run as two processes of one device each."""
     env = {
@@ -147,6 +194,8 @@ if __name__ == "__main__":
         facts = single()
     elif MODE == "play":
         facts = play_on_both()
+    elif MODE == "league":
+        facts = league()
     else:
         facts = multi(sys.argv[3], int(sys.argv[4]))
     if D.is_primary():

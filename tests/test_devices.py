@@ -123,6 +123,22 @@ def test_a_match_split_over_devices_gives_the_same_episodes(tmp_path):
     np.testing.assert_allclose(two, one, rtol=0, atol=ATOL)
 
 
+@pytest.mark.slow  # a warm-up, a round and evaluations, compiled for each count: minutes
+def test_a_league_on_two_devices_equals_one_device(tmp_path):
+    """FSP with a scripted share: the pools (every archived member) within the tolerance."""
+    _run(["league", str(tmp_path)])
+    facts = json.loads((tmp_path / "league.json").read_text())
+    one, two = facts["one"], facts["two"]
+    assert (one["draws_on"], two["draws_on"]) == (1, 2)
+    assert one["members"] == two["members"] and one["iteration"] == two["iteration"]
+    assert one["members"]["pursuer"] == ["iter0", "iter1"]
+    pools_one, pools_two = _load(tmp_path, "league_one"), _load(tmp_path, "league_two")
+    assert _max_diff(pools_one, pools_two) <= ATOL
+    for a, b in zip(one["rounds"], two["rounds"], strict=True):  # the per-round evaluations
+        for role in ("pursuer", "evader"):
+            assert a[role]["in_fov_rate"] == pytest.approx(b[role]["in_fov_rate"], abs=1e-4)
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
