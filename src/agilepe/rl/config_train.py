@@ -104,7 +104,8 @@ class TrainConfig(Validated):
         if self.devices and self.ppo.num_envs % self.devices:
             raise ConfigError(
                 f"ppo.num_envs = {self.ppo.num_envs} must be a multiple of devices = "
-                f"{self.devices}: the arenas are split evenly over the devices"
+                f"{self.devices}: the arenas are split evenly over the devices (--devices "
+                "chooses how many)"
             )
         for field, role in (("evader_opponent", "evader"), ("pursuer_opponent", "pursuer")):
             spec = getattr(self, field)

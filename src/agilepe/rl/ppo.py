@@ -240,7 +240,7 @@ def update(
     each computes its share of the forward and backward pass, and the losses' means (so the
     gradients) become all-reduces. The shuffle is the same permutation of the whole batch as on
     one device, so k devices take the same SGD steps; it costs one exchange of samples between
-    the devices per epoch.
+    the devices per update (XLA gathers the batch before the epochs).
     """
     cfg = ppo_cfg
     n, m = batch.logp.shape[0], cfg.minibatches
