@@ -67,7 +67,9 @@ class IterationValues:
 def apply_values(state: EnvState, values: IterationValues, num_envs: int) -> EnvState:
     """The arenas' runtime params for this iteration (they apply to episodes that start now)."""
     w = state.params.reward.replace(smooth=values.smooth_weight)
-    full = lambda x: jnp.broadcast_to(x, (num_envs,))
+    # float32 whatever the caller passed: a weak-typed default (0.0) would change the carry's
+    # types after the first iteration, and the second would compile again.
+    full = lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32), (num_envs,))
     params = state.params.replace(
         obs_half_angle=full(values.obs_half_angle),
         randomization=full(values.randomization),
