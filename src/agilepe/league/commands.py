@@ -39,10 +39,8 @@ def load_league_config(preset: str, regime: str | None = None, sets: list[str] |
     data = _merge({"train": train}, league)
     if regime is not None:
         data["regime"] = regime
-    final = next(
-        (s.split("=", 1)[1].strip() for s in reversed(sets or []) if s.split("=")[0] == "regime"),
-        data.get("regime", "pfsp"),
-    )
+    given = dict(s.split("=", 1) for s in sets or [] if "=" in s)  # the last one of a key wins
+    final = {k.strip(): v.strip() for k, v in given.items()}.get("regime", data.get("regime"))
     if final == "sp":  # the presets' scripted share is for the opponent draws SP does not have
         data.get("league", {}).pop("scripted_share", None)
     cfg = from_dict(SelfPlayConfig, data)
