@@ -9,8 +9,9 @@ y left, z up (FLU). PX4 uses x north, y east, z down (NED) and x forward, y righ
     attitude q_ned_frd = q_ENU→NED ⊗ q_enu_flu ⊗ q_FRD→FLU
 
 Quaternions are (w, x, y, z), body → world, Hamilton product, as in `agilepe.sim.quaternion`.
-PX4's collective thrust is normalized to [0, 1]; its offboard contract maps it linearly to
-force through the calibrated hover thrust (MPC_THR_HOVER): T_norm = hover · T / g.
+PX4's collective thrust is normalized to [0, 1]; this module maps it linearly to force through
+the measured hover thrust: T_norm = hover · T / g. PX4's normalized thrust is proportional to
+force only when its THR_MDL_FAC is fitted to the motors.
 All functions take NumPy arrays with any leading batch dimensions and return float64.
 """
 
@@ -111,8 +112,9 @@ def _wrap(angle: np.ndarray) -> np.ndarray:
 def thrust_to_px4(thrust: np.ndarray, hover_thrust: float, gravity: float) -> np.ndarray:
     """Mass-normalized thrust T (m/s²) → PX4 normalized thrust in [0, 1] (clipped).
 
-    `hover_thrust` is the normalized thrust that holds the vehicle in hover (PX4's
-    MPC_THR_HOVER, calibrated on the vehicle): T = g maps to it, and the map is linear.
+    `hover_thrust` is the normalized thrust that holds the vehicle in hover (measured on the
+    vehicle: PX4's `hover_thrust_estimate.hover_thrust`): T = g maps to it, and the map is
+    linear.
     """
     _check_hover(hover_thrust)
     return np.clip(np.asarray(thrust, np.float64) * (hover_thrust / gravity), 0.0, 1.0)

@@ -59,13 +59,15 @@ class FlightConfig(Validated):
     """One flight of the runtime (`agilepe deploy --config flight.yaml`)."""
 
     mavlink: str = "udpin:127.0.0.1:14540"
-    """pymavlink connection to PX4 (udpin:HOST:PORT listens, as for PX4 SITL; or a serial port)."""
+    """pymavlink connection to PX4 (udpin:HOST:PORT listens: PX4 SITL sends to 14540; or a serial
+    port)."""
     target_system: int = bounded(1, 1, 255)
     """PX4's MAVLink system id."""
     agent: int = bounded(-1, -1, 15)
     """This vehicle's agent index; -1: the first agent of the policy's role."""
     hover_thrust: float = bounded(0.5, 0.05, 0.95)
-    """Normalized thrust that hovers this vehicle (PX4 MPC_THR_HOVER, calibrated)."""
+    """Normalized thrust that hovers this vehicle, measured (`hover_thrust_estimate.hover_thrust`
+    in the ULog); PX4's own MPC_THR_HOVER accepts only 0.1–0.8."""
     start: tuple[float, float, float] = bounded((0.0, -1.5, 1.5), -100.0, 100.0)
     """Start pose (m, ENU): take off to it and hold it before the policy takes over."""
     start_yaw: float = bounded(math.pi / 2, -math.pi, math.pi)

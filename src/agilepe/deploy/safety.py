@@ -73,7 +73,8 @@ class SafetyConfig(Validated):
     """Age (s) after which a mocap pose is stale (12 missed samples at 120 Hz)."""
     heartbeat_timeout: float = bounded(2.0, 0.1, 30.0)
     """Seconds without a vehicle heartbeat before the link counts as lost (PX4 sends 1 Hz, so
-    two periods: one late heartbeat is not a lost link)."""
+    two periods: one late heartbeat is not a lost link). Ours: PX4's offboard-loss failsafe
+    watches the setpoint stream (COM_OF_LOSS_T), not heartbeats."""
     overrun_factor: float = bounded(1.5, 1.0, 100.0)
     """A tick that ends later than this many periods after its deadline is an overrun."""
     max_overruns: int = bounded(5, 1, 10_000)

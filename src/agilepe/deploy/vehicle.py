@@ -3,7 +3,7 @@
 What it enforces, as PX4 does: heartbeats (1 Hz, PX4 custom mode, armed flag), a COMMAND_ACK
 for every COMMAND_LONG, arming checks (refused when configured to, or in flight), OFFBOARD only
 while setpoints are arriving (one within COM_OF_LOSS_T, as PX4 checks), the offboard-loss failsafe (no
-setpoint for `offboard_loss_timeout` → AUTO.LAND, PX4's COM_OF_LOSS_T / COM_OBL_RC_ACT = land),
+setpoint for `offboard_loss_timeout` → AUTO.LAND, PX4's COM_OF_LOSS_T / COM_OBL_RC_ACT = 4, Land),
 landing with auto-disarm on touchdown, a forced disarm that drops the vehicle.
 
 What it flies: `sim.step_ctbr` with the actuator model on (delay, smoothing), in steps of
@@ -60,9 +60,9 @@ class VehicleConfig(Validated):
     offboard_loss_timeout: float = bounded(1.0, 0.05, 60.0)
     """COM_OF_LOSS_T: seconds without a setpoint before the offboard-loss failsafe."""
     offboard_loss_action: str = choice("land", "land", "hold")
-    """COM_OBL_RC_ACT: what the failsafe does."""
-    land_speed: float = bounded(0.5, 0.1, 3.0)
-    """MPC_LAND_SPEED (m/s)."""
+    """COM_OBL_RC_ACT: what the failsafe does (PX4: 4 = Land, 5 = Hold)."""
+    land_speed: float = bounded(0.7, 0.1, 3.0)
+    """MPC_LAND_SPEED (m/s; PX4's default 0.7, its minimum 0.6)."""
     refuse_arming: bool = False
     """Fail the arming checks (fault injection)."""
     telemetry_rate: float = bounded(30.0, 1.0, 250.0)

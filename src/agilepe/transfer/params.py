@@ -147,10 +147,11 @@ class RateControlConfig(Validated):
     integrator_limit: tuple[float, float, float] = bounded((0.3, 0.3, 0.3), 0.0, 1.0)
     """Integrator limits in normalized torque (MC_RR_INT_LIM, MC_PR_INT_LIM, MC_YR_INT_LIM)."""
     gyro_cutoff: float = bounded(30.0, 1.0, 1000.0)
-    """Gyro low-pass cutoff (Hz), second-order Butterworth: IMU_GYRO_CUTOFF (30 Hz by default
-    since PX4 v1.9, PX4-Autopilot PR #11950)."""
+    """Gyro low-pass cutoff (Hz), second-order Butterworth: IMU_GYRO_CUTOFF (30 Hz is PX4's
+    older default; current PX4's is 40 Hz)."""
     dgyro_cutoff: float = bounded(30.0, 1.0, 1000.0)
-    """Low-pass cutoff (Hz) of the angular acceleration the D term uses: IMU_DGYRO_CUTOFF."""
+    """Low-pass cutoff (Hz) of the angular acceleration the D term uses: IMU_DGYRO_CUTOFF (30 Hz
+    is PX4's older default; current PX4's is 20 Hz)."""
     gyro_noise: float = bounded(0.002, 0.0, 1.0)
     """White gyro noise σ per sample (rad/s); ours: twice a current MEMS gyro's white noise at
     this sample rate (ICM-42688-P class, 2.8 m°/s/√Hz ≈ 1 mrad/s), for frame vibration. The
