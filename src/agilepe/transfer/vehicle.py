@@ -52,7 +52,7 @@ class PlantVehicle:
         clock: Callable[[], float],
         sim_cfg: SimConfig | None = None,
         offboard_loss_timeout: float = 1.0,
-        land_speed: float = 0.5,
+        land_speed: float = 0.7,
     ):
         self.plant, self.index, self.clock = plant, index, clock
         self.sim_cfg = sim_cfg or SimConfig()
