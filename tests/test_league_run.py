@@ -276,6 +276,26 @@ def test_presets_warm_up_on_the_populations_and_keep_a_scripted_share_outside_sp
         assert load_league_config(preset, None, ["regime=sp"]).league.scripted_share == 0.0
 
 
+def test_the_evader_can_keep_its_own_scripted_share(env):
+    """`league.evader_scripted_share` sets the learning evader's share of scripted arenas (the
+    pursuer keeps `scripted_share`); −1 means both share one; SP refuses either."""
+    from agilepe.league.strategy import SplitArenas
+
+    cfg = load_league_config("quick", "pfsp", [*TINY, "league.evader_scripted_share=0.5"])
+    assert (cfg.league.share("pursuer"), cfg.league.share("evader")) == (0.25, 0.5)
+    split = SplitArenas(cfg, env, prioritized=False)
+    pool = SimpleNamespace(capacity=2, size=1, params={"w": np.zeros((2, 1), np.float32)})
+    shares = {
+        r: float(split.opponent_params(r, pool, None)["share"]) for r in ("pursuer", "evader")
+    }
+    assert shares == {"pursuer": 0.25, "evader": 0.5}
+    same = load_league_config("quick", "pfsp", TINY).league
+    assert same.evader_scripted_share == -1.0 and same.share("evader") == same.share("pursuer")
+    assert load_league_config("quick", "sp").league.share("evader") == 0.0
+    with pytest.raises(Exception, match="evader_scripted_share applies to fsp and pfsp"):
+        load_league_config("quick", "sp", ["league.evader_scripted_share=0.5"])
+
+
 def test_scripted_episodes_stay_out_of_the_win_rates(tmp_path):
     with pytest.raises(Exception, match="scripted_share applies to fsp and pfsp"):
         load_league_config("quick", "sp", ["league.scripted_share=0.5"])

@@ -42,7 +42,8 @@ def load_league_config(preset: str, regime: str | None = None, sets: list[str] |
     given = dict(s.split("=", 1) for s in sets or [] if "=" in s)  # the last one of a key wins
     final = {k.strip(): v.strip() for k, v in given.items()}.get("regime", data.get("regime"))
     if final == "sp":  # the presets' scripted share is for the opponent draws SP does not have
-        data.get("league", {}).pop("scripted_share", None)
+        for name in ("scripted_share", "evader_scripted_share"):
+            data.get("league", {}).pop(name, None)
     cfg = from_dict(SelfPlayConfig, data)
     for item in sets or []:  # a train field given without its `train.` prefix: say where it is
         key = item.split("=", 1)[0].strip()

@@ -48,11 +48,14 @@ class SelfPlayConfig(Validated):
                 f"train.ppo.num_envs = {ppo.num_envs}: each learner's half ({half} arenas) "
                 f"does not split over train.devices = {k}: choose a multiple of {2 * k}"
             )
-        if self.regime == "sp" and self.league.scripted_share > 0:
-            raise ConfigError(
-                "league.scripted_share applies to fsp and pfsp: naive SP's arenas all play the "
-                "two learners against each other"
-            )
+        shares = {"league.scripted_share": self.league.scripted_share}
+        shares["league.evader_scripted_share"] = self.league.evader_scripted_share
+        for name, value in shares.items():
+            if self.regime == "sp" and value > 0:
+                raise ConfigError(
+                    f"{name} applies to fsp and pfsp: naive SP's arenas all play the "
+                    "two learners against each other"
+                )
 
 
 def warmup_config(cfg: SelfPlayConfig) -> TrainConfig:

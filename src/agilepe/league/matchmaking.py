@@ -58,6 +58,15 @@ class LeagueConfig(Validated):
     """Share of a learner's arenas (FSP, PFSP) that meet the warm-up's scripted opponent instead
     of a pool member, drawn per arena at each episode start; 0 (the default) is the paper's
     league. Scripted episodes stay out of the win rates."""
+    evader_scripted_share: float = bounded(-1.0, -1.0, 1.0)
+    """The learning evader's own share, when it should differ from the pursuer's; −1 (the
+    default): `scripted_share` for both."""
+
+    def share(self, role: str) -> float:
+        """The scripted share of the arenas a learner of `role` trains in."""
+        if role == "evader" and self.evader_scripted_share >= 0.0:
+            return self.evader_scripted_share
+        return self.scripted_share
 
 
 def _check_rates(x: np.ndarray, what: str) -> None:

@@ -159,7 +159,7 @@ class SplitArenas(Strategy):
         for i, role in enumerate(ROLES):
             opp_role = other(role)
             opponent = PoolOpponent(t.policy(opp_role, deterministic=False, label=opp_role))
-            if self.cfg.league.scripted_share > 0:
+            if self.cfg.league.share(role) > 0:
                 opponent = MixedOpponent(opponent, resolve(t.opponent_for(role)))
             trainer = Trainer(
                 self.env, role, opponent, t.net, self.ppo, self.total_iterations, self.mesh
@@ -188,7 +188,7 @@ class SplitArenas(Strategy):
         params = {
             "pool": pool.params,
             "probs": np.asarray(probs, np.float32),
-            "share": np.float32(self.cfg.league.scripted_share),
+            "share": np.float32(self.cfg.league.share(role)),
         }
         # Replicated on the mesh: every device's arenas draw from the whole pool.
         return D.place(params, D.replicated_layout(self.mesh, params))
