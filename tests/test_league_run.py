@@ -274,6 +274,14 @@ def test_presets_warm_up_on_the_populations_and_keep_a_scripted_share_outside_sp
         assert pfsp.league.scripted_share == 0.25
         assert load_league_config(preset, "sp").league.scripted_share == 0.0
         assert load_league_config(preset, None, ["regime=sp"]).league.scripted_share == 0.0
+        assert load_league_config(preset, None, ["regime = sp"]).league.scripted_share == 0.0
+    # The last regime given wins, whichever came first; overrides are validated together.
+    twice = load_league_config("quick", None, ["regime=sp", "regime=fsp"])
+    assert (twice.regime, twice.league.scripted_share) == ("fsp", 0.25)
+    twice = load_league_config("quick", None, ["regime=fsp", "regime=sp"])
+    assert (twice.regime, twice.league.scripted_share) == ("sp", 0.0)
+    with pytest.raises(Exception, match="under train., e.g. --set train.frames=5"):
+        load_league_config("quick", "pfsp", ["rounds=2", "frames=5"])
 
 
 def test_the_evader_can_keep_its_own_scripted_share(env):

@@ -45,22 +45,12 @@ def load_league_config(preset: str, regime: str | None = None, sets: list[str] |
         for name in ("scripted_share", "evader_scripted_share"):
             data.get("league", {}).pop(name, None)
     cfg = from_dict(SelfPlayConfig, data)
-    for item in sets or []:  # a train field given without its `train.` prefix: say where it is
-        key = item.split("=", 1)[0].strip()
-        try:
-            override(cfg, [item])
-        except ConfigError as e:
-            if not str(e).startswith("unknown field"):
-                raise
-            try:
-                override(cfg, [f"train.{item}"])
-            except ConfigError:
-                raise e from None
-            raise ConfigError(
-                f"unknown field {key}: a league's training fields are under train., "
-                f"e.g. --set train.{item}"
-            ) from None
-    cfg = override(cfg, sets or [])
+    try:  # all at once: one override alone may be invalid until a later one lands
+        cfg = override(cfg, sets or [])
+    except ConfigError as e:
+        if str(e).startswith("unknown field"):
+            _hint_train_prefix(cfg, sets or [])
+        raise
     for field in ("evader_opponent", "pursuer_opponent"):  # checked before anything is written
         spec = getattr(cfg.train, field)
         if not spec.startswith("scripted:"):
@@ -69,6 +59,27 @@ def load_league_config(preset: str, regime: str | None = None, sets: list[str] |
                 "scripted opponents: name one as scripted:<name> (`agilepe list-opponents`)"
             )
     return cfg
+
+
+def _hint_train_prefix(cfg, sets: list[str]) -> None:
+    """Raise the 'give it under train.' error for the first item that is a train field given
+    without its prefix; return if there is none."""
+    for item in sets:
+        key = item.split("=", 1)[0].strip()
+        try:
+            override(cfg, [item])
+            continue
+        except ConfigError as e:
+            if not str(e).startswith("unknown field"):
+                continue
+        try:
+            override(cfg, [f"train.{item}"])
+        except ConfigError:
+            continue
+        raise ConfigError(
+            f"unknown field {key}: a league's training fields are under train., "
+            f"e.g. --set train.{item}"
+        ) from None
 
 
 def cmd_league(args: argparse.Namespace) -> int:
