@@ -365,6 +365,17 @@ def _value(raw: str) -> Any:
     return value
 
 
+def split_assignment(item: str) -> tuple[str, str]:
+    """`a.b.c=value` → ("a.b.c", "value"), the path stripped; a clear error for anything else."""
+    if "=" not in item:
+        raise ConfigError(f"override {item!r} must look like field.path=value")
+    key, raw = item.split("=", 1)
+    key = key.strip()
+    if not key or any(not p for p in key.split(".")):
+        raise ConfigError(f"override {item!r}: the field path is empty or has an empty part")
+    return key, raw
+
+
 def override(cfg: C, assignments: list[str], section: tuple[str, ...] = ()) -> C:
     """Apply `a.b.c=value` overrides (values parsed as YAML) and revalidate.
 
@@ -373,12 +384,7 @@ def override(cfg: C, assignments: list[str], section: tuple[str, ...] = ()) -> C
     data = to_dict(cfg)
     root = full_path("", section) + "." if section else ""  # messages name full tree paths
     for item in assignments:
-        if "=" not in item:
-            raise ConfigError(f"override {item!r} must look like field.path=value")
-        key, raw = item.split("=", 1)
-        key = key.strip()
-        if not key or any(not p for p in key.split(".")):
-            raise ConfigError(f"override {item!r}: the field path is empty or has an empty part")
+        key, raw = split_assignment(item)
         key = rebase(key, section, type(cfg))
         node = data
         cls: Any = type(cfg)

@@ -13,7 +13,7 @@ from agilepe.cli_support import check_out_file
 from agilepe.cli_support import seed as seed_type
 from agilepe.config import SECTIONS, ConfigError, load_yaml, override, require_full_paths
 from agilepe.env import EnvConfig, PursuitEvasion
-from agilepe.policies.scripted import POPULATIONS, REGISTRY, names
+from agilepe.policies.scripted import POPULATIONS, REGISTRY, names, resolve
 
 
 def env_from_args(args: argparse.Namespace) -> PursuitEvasion:
@@ -59,7 +59,7 @@ def cmd_list_opponents(args: argparse.Namespace) -> int:
     for name, role, desc in rows:
         print(f"{name:<{width}}  {role:<7}  {desc}")
     for name, members in POPULATIONS.items():
-        role = "evader" if name.endswith("evaders") else "pursuer"
+        role = resolve(name).role
         print(f"{name:<{width}}  {role:<7}  one member per arena and episode: {members}")
     print("\nappend :omniscient to read the true opponent state instead of the own cone's view")
     return 0

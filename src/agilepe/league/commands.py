@@ -18,7 +18,7 @@ from agilepe.cli_support import (
     run_to_end,
 )
 from agilepe.cli_support import seed as seed_type
-from agilepe.config import ConfigError, from_dict, override
+from agilepe.config import ConfigError, from_dict, override, split_assignment
 from agilepe.rl.commands import default_devices, devices_text, devices_type, frames_text
 from agilepe.rl.config_train import PRESETS_DIR, _merge, presets
 
@@ -39,8 +39,10 @@ def load_league_config(preset: str, regime: str | None = None, sets: list[str] |
     data = _merge({"train": train}, league)
     if regime is not None:
         data["regime"] = regime
-    given = dict(s.split("=", 1) for s in sets or [] if "=" in s)  # the last one of a key wins
-    final = {k.strip(): v.strip() for k, v in given.items()}.get("regime", data.get("regime"))
+    final = data.get("regime")  # the last regime given wins
+    for key, raw in map(split_assignment, sets or []):
+        if key == "regime":
+            final = raw.strip()
     if final == "sp":  # the presets' scripted share is for the opponent draws SP does not have
         for name in ("scripted_share", "evader_scripted_share"):
             data.get("league", {}).pop(name, None)

@@ -48,12 +48,10 @@ class SelfPlayConfig(Validated):
                 f"train.ppo.num_envs = {ppo.num_envs}: each learner's half ({half} arenas) "
                 f"does not split over train.devices = {k}: choose a multiple of {2 * k}"
             )
-        shares = {"league.scripted_share": self.league.scripted_share}
-        shares["league.evader_scripted_share"] = self.league.evader_scripted_share
-        for name, value in shares.items():
-            if self.regime == "sp" and value > 0:
+        for name in ("scripted_share", "evader_scripted_share"):
+            if self.regime == "sp" and getattr(self.league, name) > 0:
                 raise ConfigError(
-                    f"{name} applies to fsp and pfsp: naive SP's arenas all play the "
+                    f"league.{name} applies to fsp and pfsp: naive SP's arenas all play the "
                     "two learners against each other"
                 )
 
