@@ -79,7 +79,7 @@ def lead(ctx: S.Ctx, view, mem, key, speed):
     aim = tgt + tvel * t_go
     los = aim - view.pos
     v = unit(los) * jnp.clip(1.5 * (jnp.linalg.norm(los) - ctx.cfg.standoff), -fast, fast)
-    return S._chase_or_search(ctx, view, mem, v + 0.5 * tvel, fast, tgt, known)
+    return S.chase_or_search(ctx, view, mem, v + 0.5 * tvel, fast, tgt, known)
 
 
 def sentry(ctx: S.Ctx, view, mem, key, speed):

@@ -229,7 +229,7 @@ def _lost(view: View, target: Array, known: Array, standoff: float) -> Array:
     return ~known | (arrived & ~jnp.any(view.opp_visible))
 
 
-def _chase_or_search(
+def chase_or_search(
     ctx: Ctx, view: View, mem: Memory, v: Array, speed: Array, tgt: Array, known: Array
 ) -> tuple[Array, Memory]:
     """Fly velocity `v` with the camera on the target, or search when it is lost."""
@@ -243,7 +243,7 @@ def pure_pursuit(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
     los = tgt - view.pos
     dist = jnp.linalg.norm(los)
     v = unit(los) * jnp.clip(1.5 * (dist - ctx.cfg.standoff), -speed, speed)
-    return _chase_or_search(ctx, view, mem, v, speed, tgt, known)
+    return chase_or_search(ctx, view, mem, v, speed, tgt, known)
 
 
 def proportional_navigation(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
@@ -262,7 +262,7 @@ def proportional_navigation(ctx: Ctx, view: View, mem: Memory, key: Array, speed
     # As a velocity command one loop time ahead, so the speed cap and the wall and opponent
     # limits of the velocity layer apply to PN too.
     v = view.vel + (a_pn + a_close) / cfg.velocity_gain
-    return _chase_or_search(ctx, view, mem, v, speed, tgt, known)
+    return chase_or_search(ctx, view, mem, v, speed, tgt, known)
 
 
 def direct_tracker(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
@@ -272,7 +272,7 @@ def direct_tracker(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
     los = _horizontal(tgt - view.pos)
     ref = tgt - ctx.cfg.standoff * 1.3 * unit(los)
     v = goto_velocity(ctx, view, ref, tvel)
-    return _chase_or_search(ctx, view, mem, v, speed, tgt, known)
+    return chase_or_search(ctx, view, mem, v, speed, tgt, known)
 
 
 # ----- evaders ----------------------------------------------------------------------------
