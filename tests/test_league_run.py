@@ -140,8 +140,10 @@ def test_league_config_validation():
 def test_league_rounds_pools_and_resume(tmp_path, regime):
     # SP's joint rollout runs on every arena: 512 frames per role and iteration, twice a split
     # regime's, so its rounds get twice the frames to keep the same iteration layout.
-    # PFSP here also mixes in the scripted opponent: its memory must survive resume too.
-    sets = TINY + (["round_frames=1024"] if regime == "sp" else ["league.scripted_share=0.25"])
+    # PFSP here also mixes in the scripted opponent and pulls towards the warm-up magnet: the
+    # scripts' memory and the magnet (rebuilt from the warm-up) must survive resume too.
+    split = ["league.scripted_share=0.25", "league.magnet=0.5"]
+    sets = TINY + (["round_frames=1024"] if regime == "sp" else split)
     cfg = load_league_config("quick", regime, sets)
     ref = LeagueRun.create(cfg, tmp_path / "ref")
     ref.train()
@@ -169,6 +171,14 @@ def test_league_rounds_pools_and_resume(tmp_path, regime):
             np.testing.assert_array_equal(x, y)
     if regime == "pfsp":
         assert back.sides["pursuer"].win_rates.size == 4
+        # Each learner's magnet is its own warm-up policy, and the loss reports the pull.
+        warm = LeagueRun.resume(tmp_path / "ref").strategy.magnets
+        for role in ("pursuer", "evader"):
+            iter0 = back.pools[role].params
+            for x, y in zip(jax.tree.leaves(warm[role]["actor"]), jax.tree.leaves(iter0["actor"])):
+                np.testing.assert_array_equal(x, np.asarray(y)[0])
+        log = (tmp_path / "ref" / "metrics.jsonl").read_text()
+        assert '"evader/magnet_kl"' in log
 
 
 @pytest.fixture(scope="module")
@@ -302,6 +312,17 @@ def test_the_evader_can_keep_its_own_scripted_share(env):
     assert load_league_config("quick", "sp").league.share("evader") == 0.0
     with pytest.raises(Exception, match="evader_scripted_share applies to fsp and pfsp"):
         load_league_config("quick", "sp", ["league.evader_scripted_share=0.5"])
+
+
+def test_magnet_weights_per_role_and_sp_refuses_them():
+    cfg = load_league_config("quick", "pfsp", [*TINY, "league.magnet=0.5"])
+    assert (cfg.league.magnet_weight("pursuer"), cfg.league.magnet_weight("evader")) == (0.5, 0.5)
+    own = load_league_config("quick", "fsp", [*TINY, "league.evader_magnet=2"]).league
+    assert (own.magnet_weight("pursuer"), own.magnet_weight("evader")) == (0.0, 2.0)
+    with pytest.raises(Exception, match="league.magnet applies to fsp and pfsp"):
+        load_league_config("quick", "sp", ["league.magnet=0.1"])
+    with pytest.raises(Exception, match="magnet = -2.0 is out of range"):
+        load_league_config("quick", "pfsp", ["league.magnet=-2"])
 
 
 def test_scripted_episodes_stay_out_of_the_win_rates(tmp_path):

@@ -16,6 +16,7 @@ from agilepe.policies.networks import (
     actor_dist,
     critic_value,
     gaussian_entropy,
+    gaussian_kl,
     gaussian_log_prob,
     gaussian_sample,
     init_actor,
@@ -349,13 +350,17 @@ def test_masked_samples_do_not_change_the_update():
 # -------------------------------------------------------------------------------- learning
 
 
-def _bandit(iters: int, seed: int = 0):
-    """One-step continuous bandit, reward −‖a − tanh(W o)‖²; (first, last-20) mean rewards."""
+def _bandit(iters: int, seed: int = 0, magnet_coef: float | None = None):
+    """One-step continuous bandit, reward −‖a − tanh(W o)‖²; (first, last-20) mean rewards,
+    and the last update's metrics. With `magnet_coef`, the initial policy is the magnet."""
     net = NetworkConfig(actor_hidden=(64, 64), critic_hidden=(64, 64))
     cfg = PPOConfig(num_envs=256, num_steps=1, learning_rate=1e-3)
     w = 0.5 * jax.random.normal(jax.random.PRNGKey(100), (4, 2))
     ts = init_train_state(jax.random.PRNGKey(seed), 4, 4, 2, net, cfg, iters * cfg.steps_per_update)
     n = cfg.num_envs
+    magnet = None
+    if magnet_coef is not None:
+        magnet = {"actor": ts.actor_params, "obs_stats": ts.obs_stats, "coef": magnet_coef}
 
     @jax.jit
     def iteration(ts, key):
@@ -369,17 +374,40 @@ def _bandit(iters: int, seed: int = 0):
             reward[None], raw[None], jnp.zeros((1, n)), ones, ones, cfg.gamma, cfg.gae_lambda
         )
         batch = Batch(obs, obs, actions, logp, values, adv[0], ret[0])
-        ts, _ = update(ts, batch, k_upd, net, cfg)
-        return ts, reward.mean()
+        ts, m = update(ts, batch, k_upd, net, cfg, magnet=magnet)
+        return ts, (reward.mean(), m)
 
-    _, rewards = jax.lax.scan(iteration, ts, jax.random.split(jax.random.PRNGKey(seed + 1), iters))
-    return float(rewards[0]), float(rewards[-20:].mean())
+    keys = jax.random.split(jax.random.PRNGKey(seed + 1), iters)
+    _, (rewards, metrics) = jax.lax.scan(iteration, ts, keys)
+    last = jax.tree.map(lambda x: float(x[-1]), metrics)
+    return float(rewards[0]), float(rewards[-20:].mean()), last
 
 
 def test_bandit_learns():
-    first, last = _bandit(300)
+    first, last, _ = _bandit(300)
     assert first < -1.0  # E‖target‖² + 2σ² at init (σ = e^−0.5)
     assert last > -0.1
+
+
+def test_gaussian_kl_closed_form_and_monte_carlo():
+    # KL(N(0, 1) ‖ N(1, 2²)) = log 2 + (1 + 1) / 8 − 1/2 per dimension.
+    one = gaussian_kl(jnp.zeros(1), jnp.zeros(1), jnp.ones(1), jnp.log(jnp.full(1, 2.0)))
+    np.testing.assert_allclose(one, math.log(2.0) + 0.25 - 0.5, rtol=1e-6)
+    mean, log_std = jnp.array([0.3, -1.0]), jnp.array([-0.5, 0.2])
+    ref_mean, ref_log_std = jnp.array([0.0, 0.5]), jnp.array([0.1, -0.3])
+    x = gaussian_sample(jax.random.PRNGKey(0), jnp.broadcast_to(mean, (400_000, 2)), log_std)
+    mc = jnp.mean(gaussian_log_prob(x, mean, log_std) - gaussian_log_prob(x, ref_mean, ref_log_std))
+    np.testing.assert_allclose(gaussian_kl(mean, log_std, ref_mean, ref_log_std), mc, rtol=0.02)
+    np.testing.assert_allclose(gaussian_kl(mean, log_std, mean, log_std), 0.0, atol=1e-7)
+
+
+def test_a_magnet_holds_the_policy_near_it():
+    """With the initial policy as a strong magnet the bandit stays near it (low KL, little
+    reward gained); without one, the same run moves far from it."""
+    _, free_last, _ = _bandit(120)
+    _, held_last, held = _bandit(120, magnet_coef=20.0)
+    assert held["magnet_kl"] < 0.1
+    assert held_last < free_last - 0.3
 
 
 # ------------------------------------------------------------------------------------ config

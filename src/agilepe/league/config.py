@@ -54,6 +54,12 @@ class SelfPlayConfig(Validated):
                     f"league.{name} applies to fsp and pfsp: naive SP's arenas all play the "
                     "two learners against each other"
                 )
+        for name in ("magnet", "evader_magnet"):
+            if self.regime == "sp" and getattr(self.league, name) > 0:
+                raise ConfigError(
+                    f"league.{name} applies to fsp and pfsp: naive SP's shared rollout has no "
+                    "magnet; set it to 0 or choose regime fsp or pfsp"
+                )
 
 
 def warmup_config(cfg: SelfPlayConfig) -> TrainConfig:

@@ -62,6 +62,19 @@ class LeagueConfig(Validated):
     """The learning evader's own share, when it should differ from the pursuer's; −1 (the
     default): `scripted_share` for both."""
 
+    magnet: float = bounded(0.0, 0.0, 100.0)
+    """Weight of KL(π ‖ π_warm-up) in each learner's PPO loss in the rounds and the refinement
+    (FSP, PFSP): magnetic mirror descent with the warm-up as the magnet, so a learner the game
+    gives little signal does not drift from what the warm-up learned; 0 (the default): none."""
+    evader_magnet: float = bounded(-1.0, -1.0, 100.0)
+    """The learning evader's own magnet weight; −1 (the default): `magnet` for both."""
+
+    def magnet_weight(self, role: str) -> float:
+        """The magnet weight of a learner of `role`."""
+        if role == "evader" and self.evader_magnet >= 0.0:
+            return self.evader_magnet
+        return self.magnet
+
     def share(self, role: str) -> float:
         """The scripted share of the arenas a learner of `role` trains in."""
         if role == "evader" and self.evader_scripted_share >= 0.0:

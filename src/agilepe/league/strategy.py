@@ -151,6 +151,8 @@ class SplitArenas(Strategy):
         """The round-start win rates of each learner against each member (`initial`)."""
         self.trainers: dict[str, Trainer] = {}
         self.carry: dict[str, Any] = {}
+        self.magnets: dict[str, dict | None] = {}
+        """Each learner's magnet (its warm-up policy and weight, `ppo.update`), or None."""
 
     def build(self, key: jax.Array, warm: dict[str, ppo.TrainState]) -> None:
         """One trainer per role, each against a pool of the other role."""
@@ -167,6 +169,12 @@ class SplitArenas(Strategy):
             carry = trainer.init(jax.random.fold_in(key, i))
             self.trainers[role] = trainer
             self.carry[role] = trainer.place(carry.replace(train=warm[role]))
+            weight = self.cfg.league.magnet_weight(role)
+            magnet = None
+            if weight > 0:
+                magnet = {**policy_params(warm[role]), "coef": np.float32(weight)}
+                magnet = D.place(magnet, D.replicated_layout(self.mesh, magnet))
+            self.magnets[role] = magnet
 
     def train_state(self, role: Role) -> ppo.TrainState:
         """The train state of `role`'s own trainer."""
@@ -198,7 +206,8 @@ class SplitArenas(Strategy):
         out = {}
         for role in ROLES:
             params = self.opponent_params(role, pools[other(role)], win_rates[role])
-            carry, metrics = self.trainers[role].iteration(self.carry[role], values, params)
+            trainer, magnet = self.trainers[role], self.magnets[role]
+            carry, metrics = trainer.iteration(self.carry[role], values, params, magnet)
             self.carry[role] = carry
             out[role] = D.to_host(metrics)
         return out

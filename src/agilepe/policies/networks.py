@@ -154,6 +154,13 @@ def gaussian_log_prob(x: Array, mean: Array, log_std: Array) -> Array:
     return jnp.sum(-0.5 * z * z - log_std - 0.5 * LOG_2PI, axis=-1)
 
 
+def gaussian_kl(mean: Array, log_std: Array, ref_mean: Array, ref_log_std: Array) -> Array:
+    """KL(N(mean, σ²) ‖ N(ref_mean, σ_ref²)) of diagonal Gaussians, summed over the last axis."""
+    ratio = jnp.exp(2.0 * (log_std - ref_log_std))
+    z = (mean - ref_mean) * jnp.exp(-ref_log_std)
+    return jnp.sum(0.5 * (ratio + z * z - 1.0) - (log_std - ref_log_std), axis=-1)
+
+
 def gaussian_entropy(log_std: Array) -> Array:
     """Entropy of the diagonal Gaussian, summed over the last axis → (…,)."""
     return jnp.sum(log_std + 0.5 * (1.0 + LOG_2PI), axis=-1)

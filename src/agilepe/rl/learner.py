@@ -160,9 +160,10 @@ class RoleLearner:
         }
 
     def learn(
-        self, ts: ppo.TrainState, traj: dict, stats: dict, key: Array
+        self, ts: ppo.TrainState, traj: dict, stats: dict, key: Array, magnet: dict | None = None
     ) -> tuple[ppo.TrainState, dict]:
-        """GAE over a (T, B, team) trajectory, one PPO update; (state, losses + episode metrics)."""
+        """GAE over a (T, B, team) trajectory, one PPO update (`ppo.update`'s `magnet`);
+        (state, losses + episode metrics)."""
         cfg = self.ppo
         adv, ret = gae(
             traj["reward"],
@@ -183,7 +184,7 @@ class RoleLearner:
             advantages=flat(adv),
             returns=flat(ret),
         )
-        ts, losses = ppo.update(ts, batch, key, self.net, cfg, self.mesh)
+        ts, losses = ppo.update(ts, batch, key, self.net, cfg, self.mesh, magnet)
         metrics = {**losses, **_episode_metrics(stats), "reward/total": jnp.mean(traj["reward"])}
         return ts, metrics
 

@@ -36,6 +36,7 @@ from agilepe.policies.networks import (
     actor_dist,
     critic_value,
     gaussian_entropy,
+    gaussian_kl,
     gaussian_log_prob,
     gaussian_sample,
     init_actor,
@@ -233,8 +234,14 @@ def update(
     net_cfg: NetworkConfig,
     ppo_cfg: PPOConfig,
     mesh: Mesh | None = None,
+    magnet: dict | None = None,
 ) -> tuple[TrainState, dict[str, Array]]:
     """One PPO update on a flat batch: epochs × minibatches shuffled SGD steps; (state, metrics).
+
+    With a `magnet` ({"actor", "obs_stats"} of a fixed policy and its weight "coef", a runtime
+    scalar) the loss adds coef · KL(π ‖ π_magnet) on the batch's observations: magnetic mirror
+    descent (Sokota et al., 2023), which pulls self-play towards a regularized equilibrium
+    near the magnet instead of letting the policy drift where the game's signal is weak.
 
     With a `mesh` (data parallelism, `rl.devices`) each minibatch is split over its devices:
     each computes its share of the forward and backward pass, and the losses' means (so the
@@ -270,6 +277,11 @@ def update(
         "targets": targets,
         "mask": mask,
     }
+    if magnet is not None:
+        m_obs = batch.obs
+        if cfg.normalize_observations:
+            m_obs = N.normalize(magnet["obs_stats"], batch.obs, cfg.obs_clip)
+        data["magnet_mean"], data["magnet_log_std"] = actor_dist(magnet["actor"], m_obs, net_cfg)
     tx = make_optimizer(cfg, ts.total_updates)
     schedule = make_schedule(cfg, ts.total_updates)
 
@@ -284,7 +296,12 @@ def update(
         vl = value_loss(v, mb["values"], mb["targets"], cfg.value_clip, mb["mask"])
         ent = entropy_bonus(gaussian_entropy(log_std), mb["mask"])
         total = pl + cfg.value_coef * vl - cfg.entropy_coef * ent
-        aux = {
+        aux = {}
+        if magnet is not None:
+            kl = gaussian_kl(mean, log_std, mb["magnet_mean"], mb["magnet_log_std"])
+            aux["magnet_kl"] = masked_mean(kl, mb["mask"])
+            total = total + magnet["coef"] * aux["magnet_kl"]
+        aux |= {
             "policy_loss": pl,
             "value_loss": vl,
             "entropy": ent,

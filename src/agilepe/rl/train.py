@@ -98,9 +98,10 @@ class Trainer:
 
     @functools.partial(jax.jit, static_argnums=0)
     def iteration(
-        self, carry: Carry, values: IterationValues, opp_params=None
+        self, carry: Carry, values: IterationValues, opp_params=None, magnet: dict | None = None
     ) -> tuple[Carry, dict]:
-        """Collect num_steps × num_envs steps, then one PPO update."""
+        """Collect num_steps × num_envs steps, then one PPO update (with `ppo.update`'s
+        `magnet`, if given)."""
         env, lr = self.env, self.learner
         carry = D.constrain(carry, self.layout(carry))
         ts = carry.train
@@ -136,7 +137,7 @@ class Trainer:
         (obs, state, memory), (traj, stats) = jax.lax.scan(
             step, (carry.obs, state, carry.opp_memory), keys
         )
-        ts, metrics = lr.learn(ts, traj, stats, k_upd)
+        ts, metrics = lr.learn(ts, traj, stats, k_upd, magnet)
         if "opponent" in stats:  # per-episode results (T, B) for the league's win rates
             metrics["episodes_detail"] = {
                 "done": stats["done"],
