@@ -315,10 +315,15 @@ def test_the_evader_can_keep_its_own_scripted_share(env):
 
 
 def test_magnet_weights_per_role_and_sp_refuses_them():
-    cfg = load_league_config("quick", "pfsp", [*TINY, "league.magnet=0.5"])
+    cfg = load_league_config(
+        "quick", "pfsp", [*TINY, "league.magnet=0.5", "league.evader_magnet=-1"]
+    )
     assert (cfg.league.magnet_weight("pursuer"), cfg.league.magnet_weight("evader")) == (0.5, 0.5)
     own = load_league_config("quick", "fsp", [*TINY, "league.evader_magnet=2"]).league
     assert (own.magnet_weight("pursuer"), own.magnet_weight("evader")) == (0.0, 2.0)
+    presets = load_league_config("quick", "pfsp", TINY).league
+    assert (presets.magnet_weight("pursuer"), presets.magnet_weight("evader")) == (0.0, 1.0)
+    assert load_league_config("quick", "sp").league.magnet_weight("evader") == 0.0
     with pytest.raises(Exception, match="league.magnet applies to fsp and pfsp"):
         load_league_config("quick", "sp", ["league.magnet=0.1"])
     with pytest.raises(Exception, match="magnet = -2.0 is out of range"):

@@ -43,8 +43,8 @@ def load_league_config(preset: str, regime: str | None = None, sets: list[str] |
     for key, raw in map(split_assignment, sets or []):
         if key == "regime":
             final = raw.strip()
-    if final == "sp":  # the presets' scripted share is for the opponent draws SP does not have
-        for name in ("scripted_share", "evader_scripted_share"):
+    if final == "sp":  # the presets' scripted share and magnet are for the split arenas only
+        for name in ("scripted_share", "evader_scripted_share", "magnet", "evader_magnet"):
             data.get("league", {}).pop(name, None)
     cfg = from_dict(SelfPlayConfig, data)
     try:  # all at once: one override alone may be invalid until a later one lands

@@ -13,4 +13,5 @@ train:
   frames: 200000000
 league:
   scripted_share: 0.25     # fsp/pfsp: a quarter of the arenas keep playing the scripted population
+  evader_magnet: 1.0       # fsp/pfsp: the learning evader is pulled towards its warm-up (README)
   pool_capacity: 32
