@@ -94,8 +94,10 @@ def test_two_devices_equal_one_device_with_the_same_arenas(single):
     diff = _max_diff(one, two)  # every leaf: parameters, Adam moments, statistics, step
     assert diff <= ATOL and diff <= 1e-3 * moved, (diff, moved)
     # Stepping and sampling do not depend on the split (partitionable threefry keys): after
-    # the first rollout, which plays the same initial networks, every arena is the same bits.
-    assert _max_diff(_load(out, "one_rollout1"), _load(out, "two_rollout1")) == 0.0
+    # the first rollout, which plays the same initial networks, every arena is the same up to
+    # rounding. On a CPU without AVX-512 XLA vectorizes the halves differently (2.4e-7 seen);
+    # a key or sampling that depended on the split would differ by O(1).
+    assert _max_diff(_load(out, "one_rollout1"), _load(out, "two_rollout1")) <= 1e-6
 
 
 def test_a_checkpoint_resumes_on_another_device_count(single):
