@@ -30,7 +30,7 @@ PAYOFF_FILES = ("payoff.json", "payoff.csv", "payoff.png")
 
 def load_league_config(preset: str, regime: str | None = None, sets: list[str] | None = None):
     """The league preset over the train preset of the same name, then overrides; validated."""
-    from agilepe.league.config import SelfPlayConfig
+    from agilepe.league.config import SPLIT_ARENAS_ONLY, SelfPlayConfig
 
     if preset not in presets():
         raise ConfigError(f"unknown preset {preset!r}: choose one of {', '.join(presets())}")
@@ -44,7 +44,7 @@ def load_league_config(preset: str, regime: str | None = None, sets: list[str] |
         if key == "regime":
             final = raw.strip()
     if final == "sp":  # the presets' scripted share and magnet are for the split arenas only
-        for name in ("scripted_share", "evader_scripted_share", "magnet", "evader_magnet"):
+        for name in SPLIT_ARENAS_ONLY:
             data.get("league", {}).pop(name, None)
     cfg = from_dict(SelfPlayConfig, data)
     try:  # all at once: one override alone may be invalid until a later one lands

@@ -8,6 +8,9 @@ from agilepe.config import ConfigError, Validated, bounded, choice, nested
 from agilepe.league.matchmaking import LeagueConfig
 from agilepe.rl.config_train import TrainConfig
 
+SPLIT_ARENAS_ONLY = ("scripted_share", "evader_scripted_share", "magnet", "evader_magnet")
+"""The `league` fields that act on FSP's and PFSP's split arenas only (SP refuses them)."""
+
 
 @dataclass(frozen=True)
 class SelfPlayConfig(Validated):
@@ -48,17 +51,12 @@ class SelfPlayConfig(Validated):
                 f"train.ppo.num_envs = {ppo.num_envs}: each learner's half ({half} arenas) "
                 f"does not split over train.devices = {k}: choose a multiple of {2 * k}"
             )
-        for name in ("scripted_share", "evader_scripted_share"):
+        for name in SPLIT_ARENAS_ONLY:
             if self.regime == "sp" and getattr(self.league, name) > 0:
                 raise ConfigError(
                     f"league.{name} applies to fsp and pfsp: naive SP's arenas all play the "
-                    "two learners against each other"
-                )
-        for name in ("magnet", "evader_magnet"):
-            if self.regime == "sp" and getattr(self.league, name) > 0:
-                raise ConfigError(
-                    f"league.{name} applies to fsp and pfsp: naive SP's shared rollout has no "
-                    "magnet; set it to 0 or choose regime fsp or pfsp"
+                    "two learners against each other in one shared rollout; set it to 0 or "
+                    "choose regime fsp or pfsp"
                 )
 
 

@@ -71,15 +71,16 @@ class LeagueConfig(Validated):
 
     def magnet_weight(self, role: str) -> float:
         """The magnet weight of a learner of `role`."""
-        if role == "evader" and self.evader_magnet >= 0.0:
-            return self.evader_magnet
-        return self.magnet
+        return _of_role(role, self.magnet, self.evader_magnet)
 
     def share(self, role: str) -> float:
         """The scripted share of the arenas a learner of `role` trains in."""
-        if role == "evader" and self.evader_scripted_share >= 0.0:
-            return self.evader_scripted_share
-        return self.scripted_share
+        return _of_role(role, self.scripted_share, self.evader_scripted_share)
+
+
+def _of_role(role: str, both: float, evader_own: float) -> float:
+    """A per-role league value: the evader's own where it set one (≥ 0), else the shared one."""
+    return evader_own if role == "evader" and evader_own >= 0.0 else both
 
 
 def _check_rates(x: np.ndarray, what: str) -> None:

@@ -43,6 +43,15 @@ def policy_params(ts) -> dict:
     return {"actor": ts.actor_params, "obs_stats": ts.obs_stats}
 
 
+def policy_dist(
+    params: dict, obs: Array, net: NetworkConfig, obs_norm: ObsNormalization
+) -> tuple[Array, Array]:
+    """(mean, log_std) of a policy's params (`policy_params`) at raw observations."""
+    if obs_norm.normalize_observations:
+        obs = N.normalize(params["obs_stats"], obs, obs_norm.obs_clip)
+    return actor_dist(params["actor"], obs, net)
+
+
 def params_from_state(actor: dict, obs_stats: dict) -> dict:
     """Policy params from a checkpoint's raw state dicts (as `checkpoint.load` returns them)."""
     stats = N.RunningStats(**{k: jnp.asarray(v) for k, v in obs_stats.items()})
@@ -82,7 +91,5 @@ class LearnedPolicy(Policy):
 
     def forward(self, params: dict, obs: Array, key: Array) -> Array:
         """Network output (mean or sample, before the hover offset) for raw observations."""
-        if self.obs_norm.normalize_observations:
-            obs = N.normalize(params["obs_stats"], obs, self.obs_norm.obs_clip)
-        mean, log_std = actor_dist(params["actor"], obs, self.net)
+        mean, log_std = policy_dist(params, obs, self.net, self.obs_norm)
         return mean if self.deterministic else gaussian_sample(key, mean, log_std)

@@ -31,6 +31,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from agilepe.policies import normalize as N
+from agilepe.policies.learned import policy_dist
 from agilepe.policies.networks import (
     NetworkConfig,
     actor_dist,
@@ -277,11 +278,8 @@ def update(
         "targets": targets,
         "mask": mask,
     }
-    if magnet is not None:
-        m_obs = batch.obs
-        if cfg.normalize_observations:
-            m_obs = N.normalize(magnet["obs_stats"], batch.obs, cfg.obs_clip)
-        data["magnet_mean"], data["magnet_log_std"] = actor_dist(magnet["actor"], m_obs, net_cfg)
+    if magnet is not None:  # the magnet is fixed: its outputs once per update, not per step
+        data["magnet_mean"], data["magnet_log_std"] = policy_dist(magnet, batch.obs, net_cfg, cfg)
     tx = make_optimizer(cfg, ts.total_updates)
     schedule = make_schedule(cfg, ts.total_updates)
 
@@ -296,18 +294,17 @@ def update(
         vl = value_loss(v, mb["values"], mb["targets"], cfg.value_clip, mb["mask"])
         ent = entropy_bonus(gaussian_entropy(log_std), mb["mask"])
         total = pl + cfg.value_coef * vl - cfg.entropy_coef * ent
-        aux = {}
-        if magnet is not None:
-            kl = gaussian_kl(mean, log_std, mb["magnet_mean"], mb["magnet_log_std"])
-            aux["magnet_kl"] = masked_mean(kl, mb["mask"])
-            total = total + magnet["coef"] * aux["magnet_kl"]
-        aux |= {
+        aux = {
             "policy_loss": pl,
             "value_loss": vl,
             "entropy": ent,
             "approx_kl": approx_kl,
             "clip_fraction": clip_fraction,
         }
+        if magnet is not None:
+            kl = gaussian_kl(mean, log_std, mb["magnet_mean"], mb["magnet_log_std"])
+            aux["magnet_kl"] = masked_mean(kl, mb["mask"])
+            total = total + magnet["coef"] * aux["magnet_kl"]
         return total, aux
 
     def sgd_step(carry: tuple, mb: dict) -> tuple[tuple, dict]:
