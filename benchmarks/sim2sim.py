@@ -17,6 +17,11 @@ evader the score is 1 − in-FOV, so a positive gap means worse in MuJoCo for ei
     python benchmarks/sim2sim.py --pursuer runs/demo@pursuer:refined \
         --evader runs/demo@evader:refined            # 3 matches, 12 episodes each, ~5 min
     python benchmarks/sim2sim.py --pursuer runs/abl --evader none --episodes 32 --json abl.json
+    python benchmarks/sim2sim.py --pursuer runs/abl --evader none \
+        --plant-set airframe.body_mass=0.78 airframe.motor_tau_up=0.025   # an unlike vehicle
+
+`--plant-set` changes the vehicle behind the runtime's back: the runtime stays calibrated to
+the nominal airframe (its hover thrust), as a drone that differs from its datasheet would be.
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ from dataclasses import dataclass
 import jax
 import numpy as np
 
-from agilepe.config import ConfigError, to_dict
+from agilepe.config import ConfigError, override, to_dict
 from agilepe.deploy.export import config_hash, export_policy
 from agilepe.deploy.policy import OnnxPolicy
 from agilepe.deploy.scripted import ScriptedRuntimePolicy
@@ -124,7 +129,11 @@ def run_match(p: Side, e: Side, args, plant_cfg: PlantConfig) -> dict:
             print(f"\r  {p.spec} vs {e.spec}: MuJoCo episode {i + 1}/{args.episodes}",
                   end="", file=sys.stderr, flush=True)  # fmt: skip
 
-    mj_batch, records = fly_batch(policies, *starts, plant_cfg, args.seed, progress)
+    # The runtime is calibrated to the nominal airframe, whatever --plant-set made the plant.
+    hover = PlantConfig().airframe.hover_thrust(env.cfg.sim.gravity)
+    mj_batch, records = fly_batch(
+        policies, *starts, plant_cfg, args.seed, progress, hover_thrust=hover
+    )
     if not args.quiet:
         print(file=sys.stderr)
     mj = score(env, mj_batch)
@@ -213,6 +222,11 @@ def matches(args) -> list[tuple[str, str]]:
     return out
 
 
+def plant_note(sets: list[str]) -> str:
+    """The footer's words for the plant's overrides (none: empty)."""
+    return f", plant {' '.join(sets)} (runtime calibrated to the nominal airframe)" if sets else ""
+
+
 def main(argv: list[str] | None = None) -> int:
     """Parse the arguments, fly every match, print the table (and write --json)."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -249,19 +263,28 @@ def main(argv: list[str] | None = None) -> int:
         default=PlantConfig().command_latency,
         help="plant: seconds from the runtime's setpoint to PX4 acting on it (a sensitivity knob)",
     )
+    ap.add_argument(
+        "--plant-set",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        help="plant config overrides (transfer.params.PlantConfig paths, e.g. "
+        "airframe.body_mass=0.78); the runtime stays calibrated to the nominal airframe",
+    )
     ap.add_argument("--json", help="write every number (and per-episode scores) here")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)  # fmt: skip
     if args.episodes < 2:
         ap.error("--episodes must be at least 2 (a confidence interval needs two)")
     try:
+        plant_cfg = PlantConfig(command_latency=args.command_latency)
+        plant_cfg = override(plant_cfg, args.plant_set)
         todo = matches(args)
         sides = {}
         for p_spec, e_spec in todo:
             for spec, role in ((p_spec, "pursuer"), (e_spec, "evader")):
                 if (spec, role) not in sides:
                     sides[(spec, role)] = side(spec, role)
-        plant_cfg = PlantConfig(command_latency=args.command_latency)
         results = [
             run_match(sides[(p, "pursuer")], sides[(e, "evader")], args, plant_cfg) for p, e in todo
         ]
@@ -271,7 +294,7 @@ def main(argv: list[str] | None = None) -> int:
     print(table(results))
     stops = sum(r["safety_stops"] for r in results)
     print(f"\n{args.episodes} episodes per match, seed {args.seed}, command latency "
-          f"{1e3 * plant_cfg.command_latency:g} ms; MuJoCo episodes the "
+          f"{1e3 * plant_cfg.command_latency:g} ms{plant_note(args.plant_set)}; MuJoCo episodes the "
           f"runtime's safety layer ended: {stops}; wall time "
           f"{sum(r['seconds'] for r in results):.0f} s")  # fmt: skip
     if args.json:

@@ -8,7 +8,7 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from agilepe.config import ConfigError  # noqa: E402
+from agilepe.config import ConfigError, override  # noqa: E402
 from agilepe.deploy.export import export_policy  # noqa: E402
 from agilepe.deploy.policy import OnnxPolicy  # noqa: E402
 from agilepe.deploy.scripted import ScriptedRuntimePolicy  # noqa: E402
@@ -332,6 +332,30 @@ def test_runtime_plant_loop_flies_seconds_without_nan():
     assert np.linalg.norm(rec.pos[-1, 1] - rec.pos[0, 1]) > 0.2
 
 
+def test_a_heavier_plant_than_the_runtime_is_calibrated_for_sinks_as_newton_says():
+    # A constant command (a zero network), flown once with the runtime calibrated to the plant
+    # and once to the nominal airframe, whose body is 20 % lighter: T·(h_believed / h_true) − g
+    # is the heavy vehicle's climb acceleration, T the command the calibrated flight shows
+    # (the tolerance holds the motors' lag of about 25 ms at the start).
+    hover = _random_learned("pursuer", gain=0.0)[2]
+    nominal = PlantConfig(rate_control=RateControlConfig(gyro_noise=0.0))
+    heavy = override(nominal, ["airframe.body_mass=0.816"])  # 1.2 × 0.68 kg
+    start, yaw, steps = np.array([[0.0, -1.5, 1.5], [0.0, 1.5, 1.5]]), np.zeros(2), 62
+    twin = ScriptedRuntimePolicy("scripted:hover", ENV_CFG)
+    exact = fly([hover, twin], start, yaw, plant_cfg=heavy, steps=steps)
+    believed = nominal.airframe.hover_thrust(G)
+    off = fly([hover, twin], start, yaw, plant_cfg=heavy, steps=steps, hover_thrust=believed)
+    ratio = believed / heavy.airframe.hover_thrust(G)
+    t = steps * ENV_CFG.sim.control_dt
+    # In the air the pursuer's climb: z(t) − z(0) = ½ a t² (from hover, drag ≪ at ≤ 1 m/s).
+    a_exact = 2.0 * (exact.pos[-1, 0, 2] - exact.pos[0, 0, 2]) / t**2
+    a_off = 2.0 * (off.pos[-1, 0, 2] - off.pos[0, 0, 2]) / t**2
+    thrust = a_exact + G
+    assert abs(ratio - nominal.airframe.mass / heavy.airframe.mass) < 1e-9
+    assert a_off < -1.0, a_off  # it sinks: about 1.6 m/s² at a hover command
+    np.testing.assert_allclose(a_off, ratio * thrust - G, atol=0.15)
+
+
 def test_same_starts_in_both_simulators_and_one_scorer_for_both():
     env = PursuitEvasion(ENV_CFG)
     states = TS.initial_states(env, jax.random.PRNGKey(4), 2, env.default_params())
@@ -357,3 +381,20 @@ def test_same_starts_in_both_simulators_and_one_scorer_for_both():
     for k in ("in_fov_rate", "pursuer_tracking", "pursuer_du"):
         assert np.all(np.isfinite(s_mj[k])) and np.all(s_mj[k] >= 0)
     assert np.all(s_mj["pursuer_tracking"] > 0)
+
+
+def test_sim2sim_refuses_a_bad_plant_override_naming_the_field(capsys, monkeypatch):
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).parent.parent / "benchmarks" / "sim2sim.py"
+    spec = importlib.util.spec_from_file_location("sim2sim_bench", path)
+    bench = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, spec.name, bench)  # its dataclasses look themselves up
+    spec.loader.exec_module(bench)
+    assert bench.main(["--pursuer", "x", "--plant-set", "airframe.bogus=1"]) == 2
+    assert "airframe.bogus" in capsys.readouterr().err
+    assert bench.main(["--pursuer", "x", "--plant-set", "airframe.body_mass=-1"]) == 2
+    err = capsys.readouterr().err
+    assert "airframe.body_mass" in err and "[0.005, 50]" in err

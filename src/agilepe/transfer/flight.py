@@ -91,9 +91,11 @@ def fly(
     plant_cfg: PlantConfig | None = None,
     seed: int = 0,
     steps: int | None = None,
+    hover_thrust: float | None = None,
 ) -> FlightRecord:
     """One match in MuJoCo: `policies` (runtime backends, agent order) from start poses (A, 3)
-    and headings (A,); `steps` policy steps at most (the episode's by default)."""
+    and headings (A,); `steps` policy steps at most (the episode's by default); `hover_thrust`
+    the runtimes' calibrated hover thrust (PX4-normalized; the plant's exact one by default)."""
     if not policies:
         raise ValueError("fly needs one runtime policy per agent, got none")
     env = PursuitEvasion(policies[0].info.env_config)
@@ -115,12 +117,13 @@ def fly(
     mocap = Mocap(plant, plant_cfg.mocap, bodies, clock, seed=seed + 1)
     vehicles = [PlantVehicle(plant, k, clock, sim_cfg) for k in range(a)]
     handover = T0 + HANDOVER
+    hover = plant.airframe.hover_thrust(sim_cfg.gravity) if hover_thrust is None else hover_thrust
     runtimes = [
         Runtime(
             policies[k],
             FlightConfig(
                 agent=k,
-                hover_thrust=plant.airframe.hover_thrust(sim_cfg.gravity),
+                hover_thrust=hover,
                 start=tuple(start_pos[k]),
                 start_yaw=float(start_yaw[k]),
                 duration=steps * sim_cfg.control_dt + 1.0,
@@ -222,15 +225,20 @@ def fly_batch(
     plant_cfg: PlantConfig | None = None,
     seed: int = 0,
     progress: Callable[[int], None] | None = None,
+    hover_thrust: float | None = None,
 ) -> tuple[Batch, list[FlightRecord]]:
     """Episodes from starts (E, A, 3), (E, A), (E, K, 4), one `fly` each (seed + e), as a
-    padded `Batch` for `transfer.score`; `progress(e)` is called after each."""
+    padded `Batch` for `transfer.score`; `progress(e)` is called after each; `hover_thrust`
+    as in `fly`."""
     env = PursuitEvasion(policies[0].info.env_config)
     horizon = env.cfg.episode_steps
     rows: dict[str, list] = {"pos": [], "quat": [], "action": [], "length": [], "stopped": []}
     records = []
     for e in range(len(start_pos)):
-        rec = fly(policies, start_pos[e], start_yaw[e], obstacles[e], plant_cfg, seed + e)
+        rec = fly(
+            policies, start_pos[e], start_yaw[e], obstacles[e], plant_cfg, seed + e,
+            hover_thrust=hover_thrust,
+        )  # fmt: skip
         p, q, act = pad(rec.pos, rec.quat, rec.action, horizon)
         for k, v in (("pos", p), ("quat", q), ("action", act), ("length", rec.steps)):
             rows[k].append(v)
