@@ -1,6 +1,7 @@
 """Why learned drones leave the arena: every exit of a league's policies, measured.
 
     python benchmarks/exits.py RUN [--member refined] [--episodes 128] [--json] [--png FILE]
+    python benchmarks/exits.py RUN --external   # also the outside opponents of generalization.py
 
 The chosen member of each role (default: the finals, `refined` if present, else the last
 round) plays each scripted opponent of the other role for `--episodes` recorded episodes at
@@ -80,10 +81,22 @@ def exits_of(env: PursuitEvasion, result: dict, label: str, opponent: str) -> li
     return out
 
 
+def opponents(role: str, external: bool) -> list:
+    """The scripts of `role` (resolved), then its outside opponents (`external`)."""
+    out = [resolve(spec) for spec in names(role)]
+    if external:
+        sys.path.insert(0, str(Path(__file__).parent))
+        from generalization import EXTERNAL_EVADERS, EXTERNAL_PURSUERS
+
+        out += list(EXTERNAL_EVADERS if role == "evader" else EXTERNAL_PURSUERS)
+    return out
+
+
 def collect(
-    run: str, member: str | None, episodes: int, seed: int
+    run: str, member: str | None, episodes: int, seed: int, external: bool = False
 ) -> tuple[PursuitEvasion, list[dict], int]:
-    """(env, exits, episodes played) of a league's chosen members against every script."""
+    """(env, exits, episodes played) of a league's chosen members against every script (and
+    the outside opponents, `external`)."""
     cfg, pools = load_pools(run)
     env = PursuitEvasion(cfg.train.env)
     params = env.default_params().replace(randomization=np.float32(0.0))
@@ -94,8 +107,8 @@ def collect(
         if pick not in have:
             raise SystemExit(f"error: {run} has no member {pick!r} (members: {', '.join(have)})")
         mine = pool.member_params(have.index(pick))
-        for spec in names(other(role)):
-            p, e = (policy, resolve(spec)) if role == "pursuer" else (resolve(spec), policy)
+        for opp in opponents(other(role), external):
+            p, e = (policy, opp) if role == "pursuer" else (opp, policy)
             kw = {"pursuer_params": mine} if role == "pursuer" else {"evader_params": mine}
             r = play(
                 env,
@@ -107,7 +120,7 @@ def collect(
                 record=episodes,
                 **kw,
             )
-            rows += exits_of(env, r, f"{role}:{pick}", spec)
+            rows += exits_of(env, r, f"{role}:{pick}", opp.label)
             played += episodes
     return env, rows, played
 
@@ -198,12 +211,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true", help="print every exit as JSON")
     ap.add_argument("--png", help="write the figure here")
+    ap.add_argument(
+        "--external", action="store_true", help="also the outside opponents (generalization.py)"
+    )
     args = ap.parse_args(argv)
     if args.episodes < 1:
         ap.error("--episodes must be at least 1")
     if not Path(args.run, "league.yaml").exists():
         ap.error(f"{args.run}: not a league run (no league.yaml)")
-    env, rows, played = collect(args.run, args.member, args.episodes, args.seed)
+    env, rows, played = collect(args.run, args.member, args.episodes, args.seed, args.external)
     if args.png:
         figure(env, rows, Path(args.png))
     print(json.dumps({"episodes": played, "exits": rows}) if args.json else summary(rows, played))
