@@ -196,28 +196,24 @@ def test_package_import_graph_is_layered():
     assert not graph["transfer"] & {"rl", "league", "eval", "viz"}, graph["transfer"]
 
 
-def test_population_gives_arena_b_member_b_mod_k_and_runs_each_member_on_its_arenas(env):
+def test_population_draws_a_member_per_arena_and_holds_it_for_the_episode(env):
     up, down = ConstantPolicy("evader", CLIMB), ConstantPolicy("evader", (-1.0, 0.0, 0.0, 0.0))
-    side = ConstantPolicy("evader", (0.0, 0.5, 0.0, 0.0))
-    pop = PopulationPolicy((up, down, side))
-    b = 10  # not a multiple of K: members 0 get one arena more
+    pop = PopulationPolicy((up, down))
+    b = 1024
     obs, state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), b))
-    act = jax.jit(lambda k, m, p=None: pop.act(p, env, k, obs, state, m))
+    act = jax.jit(lambda k, m: pop.act(None, env, k, obs, state, m))
     a, mem = act(jax.random.PRNGKey(1), pop.init(jax.random.PRNGKey(2), env, b))
-    want = np.arange(b) % 3
-    np.testing.assert_array_equal(mem["which"], want)
-    np.testing.assert_array_equal(np.asarray(a)[:, 0, 0], np.array([1.0, -1.0, 0.0])[want])
-    np.testing.assert_array_equal(np.asarray(a)[:, 0, 1], np.where(want == 2, 0.5, 0.0))
-    # An episode's end keeps the arena's member; a fixed index overrides the partition.
+    which = np.asarray(mem["which"])
+    assert abs(which.mean() - 0.5) < 4 * np.sqrt(0.25 / b)
+    np.testing.assert_array_equal(np.asarray(a)[:, 0, 0], np.where(which == 0, 1.0, -1.0))
+    _, held = act(jax.random.PRNGKey(3), mem)
+    np.testing.assert_array_equal(held["which"], which)
     done = jnp.arange(b) < b // 2
-    _, again = act(jax.random.PRNGKey(4), pop.reset_done(jax.random.PRNGKey(5), env, done, mem))
-    np.testing.assert_array_equal(again["which"], want)
-    index = {"index": jnp.full((b,), 1, jnp.int32)}
-    a_fixed, fixed = act(jax.random.PRNGKey(6), mem, index)
-    np.testing.assert_array_equal(fixed["which"], np.ones(b))
-    np.testing.assert_array_equal(np.asarray(a_fixed)[:, 0, 0], -np.ones(b))
-    assert pop.label == "constant:evader+constant:evader+constant:evader"
-    assert pop.member_index(mem) is None
+    _, again = act(jax.random.PRNGKey(4), pop.reset_done(jax.random.PRNGKey(5), env, done, held))
+    again = np.asarray(again["which"])
+    np.testing.assert_array_equal(again[b // 2 :], which[b // 2 :])
+    assert 0.4 < np.mean(again[: b // 2] != which[: b // 2]) < 0.6  # redrawn: half change
+    assert pop.label == "constant:evader+constant:evader" and pop.member_index(mem) is None
 
 
 def test_resolve_joins_scripts_into_a_population():

@@ -60,7 +60,7 @@ def cmd_list_opponents(args: argparse.Namespace) -> int:
         print(f"{name:<{width}}  {role:<7}  {desc}")
     for name, members in POPULATIONS.items():
         role = resolve(name).role
-        print(f"{name:<{width}}  {role:<7}  one member per arena: {members}")
+        print(f"{name:<{width}}  {role:<7}  one member per arena and episode: {members}")
     print("\nappend :omniscient to read the true opponent state instead of the own cone's view")
     return 0
 

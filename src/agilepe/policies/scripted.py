@@ -147,7 +147,7 @@ behaviour reads the opponent (hover and spin ignore it, so their omniscient twin
 
 def resolve(name: str, cfg: S.ScriptConfig | None = None) -> Policy:
     """`scripted:<name>[:limited|:omniscient]` → the policy, several joined by '+' → their
-    population (one member per arena), `scripted:evaders` / `scripted:pursuers` →
+    population (one member per arena and episode), `scripted:evaders` / `scripted:pursuers` →
     the named population (`POPULATIONS`); a clear error for anything else."""
     if name in POPULATIONS:
         return PopulationPolicy(resolve(POPULATIONS[name], cfg).members, name=name)
