@@ -16,13 +16,8 @@ $(STAMP): pyproject.toml requirements.lock
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps -e .
 	@touch $(STAMP)
 
-# On a CPU the arenas split over one host device per core (two here): XLA runs each device's
-# share on its own thread, 1.55x the iterations of one device on 2 cores. A GPU ignores it.
-DEMO_CPU_DEVICES ?= 2
-
 demo: $(STAMP)  ## the main job on its built-in default
-	XLA_FLAGS="--xla_force_host_platform_device_count=$(DEMO_CPU_DEVICES) $$XLA_FLAGS" \
-		$(VENV)/bin/agilepe demo
+	$(VENV)/bin/agilepe demo
 
 test: $(STAMP) browser  ## the test suite, without the slow learning runs
 	$(PY) -m pytest -m "not slow" -q -n $(TEST_WORKERS) --dist loadfile

@@ -1,6 +1,6 @@
 """`agilepe demo` (what `make demo` runs): a short PFSP league, its report and payoff heatmap.
 
-On the quick preset with a small budget (`DEMO_SETS`, about 13 minutes on a 2-core CPU):
+On the quick preset with a small budget (`DEMO_SETS`, about 10 minutes on a 2-core laptop CPU):
 a warm-up of both roles against the scripted opponents under the online curriculum, then a few
 PFSP rounds. It then prints the per-iteration table against the scripted opponents (the
 paper's Table), cross-evaluates every archived pursuer against every archived evader plus the
@@ -28,14 +28,12 @@ DEMO_SETS = [
     "regime=pfsp",
     "rounds=3",
     "round_frames=1000000",
-    "plateau_min_iterations=30",
+    "plateau_min_iterations=60",
     "train.frames=6000000",
-    "train.refine.frames=1000000",
     "eval_episodes=128",
 ]
-"""The demo's budget over the quick league preset: a warm-up of 6 M frames per role (the preset's
-4 M-frame curriculum, then 2 M at its end), 3 PFSP rounds of 0.25 to 1 M frames per role, and
-1 M of reward refinement. `make demo` runs it on both cores of a CPU as two host devices."""
+"""The demo's budget over the quick league preset: a warm-up of up to 6 M frames per role (the
+preset's 4 M-frame curriculum), then 3 PFSP rounds of 0.5 to 1 M frames per role."""
 CASE_EPISODES = 3
 """Episodes per pairing of the replays and the case-study figure (each pairing compiles one
 match, about 6 s on a 2-core CPU; the episodes themselves are cheap)."""
