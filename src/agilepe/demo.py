@@ -1,6 +1,6 @@
 """`agilepe demo` (what `make demo` runs): a short PFSP league, its report and payoff heatmap.
 
-On the quick preset with a small budget (`DEMO_SETS`, about 10 minutes on a 2-core laptop CPU):
+On the quick preset with a small budget (`DEMO_SETS`; 10 to 20 minutes on a 2-core CPU, README):
 a warm-up of both roles against the scripted opponents under the online curriculum, then a few
 PFSP rounds. It then prints the per-iteration table against the scripted opponents (the
 paper's Table), cross-evaluates every archived pursuer against every archived evader plus the
