@@ -22,6 +22,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
+from generalization import EXTERNAL_EVADERS, EXTERNAL_PURSUERS  # its sibling in benchmarks/
 
 from agilepe.env import PursuitEvasion, other
 from agilepe.env.observation import body_axes
@@ -85,9 +86,6 @@ def opponents(role: str, external: bool) -> list:
     """The scripts of `role` (resolved), then its outside opponents (`external`)."""
     out = [resolve(spec) for spec in names(role)]
     if external:
-        sys.path.insert(0, str(Path(__file__).parent))
-        from generalization import EXTERNAL_EVADERS, EXTERNAL_PURSUERS
-
         out += list(EXTERNAL_EVADERS if role == "evader" else EXTERNAL_PURSUERS)
     return out
 

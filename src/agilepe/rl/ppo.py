@@ -31,7 +31,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from agilepe.policies import normalize as N
-from agilepe.policies.learned import policy_dist
+from agilepe.policies.learned import policy_dist, policy_params
 from agilepe.policies.networks import (
     NetworkConfig,
     actor_dist,
@@ -204,7 +204,7 @@ def act(
     deterministic: bool = False,
 ) -> tuple[Array, Array]:
     """(action (…, A), log π(a|o) (…,)) at raw `obs` (…, obs_dim); the mean when deterministic."""
-    mean, log_std = actor_dist(ts.actor_params, _actor_in(ts, obs, ppo_cfg), net_cfg)
+    mean, log_std = policy_dist(policy_params(ts), obs, net_cfg, ppo_cfg)
     action = mean if deterministic else gaussian_sample(key, mean, log_std)
     return action, gaussian_log_prob(action, mean, log_std)
 
