@@ -23,6 +23,12 @@ a slower excitation (`--yaw-hold 4`: each command held 4 control steps) at half 
     python benchmarks/calibrate_plant.py [--duration 60] [--out plant.yaml] [--json F]
     python benchmarks/calibrate_plant.py --train --frames 3000000 --episodes 32 \
         --train-seeds 0 1 2 --runs runs/calplant [--reuse]  # steps 2–3: trainings + sim2sim
+    python benchmarks/calibrate_plant.py --command-latency 0.02 --plant-set \
+        airframe.body_mass=0.78 airframe.motor_tau_up=0.025 ...   # an unlike vehicle
+
+`--plant-set` / `--command-latency` calibrate to (and fly the sim-to-sim runs on) a vehicle
+unlike the nominal one; the commands still go out through the nominal airframe's hover
+thrust, as the runtime sends them, so its mass error shows in the fitted thrust gain.
 """
 
 from __future__ import annotations
@@ -92,22 +98,23 @@ def step1(args, fly) -> tuple[Calibration, dict]:
     from agilepe.transfer.params import PlantConfig
 
     cfg = SimConfig()
-    plant = PlantConfig()
+    plant = plant_config(args)
     commands = excitation(args.duration, cfg, args.seed, args.yaw_hold, args.yaw_scale)
+    # T (m/s²) goes to PX4's normalized thrust through the nominal airframe's hover thrust, as
+    # the runtime sends it (the plant's exact one unless --plant-set changed the vehicle): the
+    # fitted thrust gain is relative to it, and the report gives the hover thrust it implies.
+    hover = PlantConfig().airframe.hover_thrust(cfg.gravity)
     t0 = time.perf_counter()
-    t, rates, thrust = fly(commands, cfg.control_dt, args.seed)
+    t, rates, thrust = fly(commands, cfg.control_dt, args.seed, cfg=plant, hover_thrust=hover)
     flown = time.perf_counter() - t0
     command_t = np.arange(len(commands)) * cfg.control_dt
-    # The plant maps T (m/s²) to PX4's normalized thrust through its exact hover thrust: the
-    # fitted thrust gain is then relative to it, and the report gives the hover thrust it implies.
-    hover = plant.airframe.hover_thrust(cfg.gravity)
-    rec = from_arrays(
-        "MuJoCo plant", command_t, commands, t, rates, thrust, hover, "the plant's exact map"
-    )
+    how = "the nominal airframe's map" if args.plant_set else "the plant's exact map"
+    rec = from_arrays("MuJoCo plant", command_t, commands, t, rates, thrust, hover, how)
     opts = FitOptions(bootstrap=args.bootstrap, seed=args.seed)
     cal = calibrate(rec, cfg.sub_dt, opts)
     write_config(cal, args.out)
     extra = {
+        "plant": {"set": args.plant_set, "command_latency": plant.command_latency},
         "excitation": {
             "duration": args.duration,
             "seed": args.seed,
@@ -119,6 +126,14 @@ def step1(args, fly) -> tuple[Calibration, dict]:
         "steps": step_comparison(cal, plant),
     }
     return cal, extra
+
+
+def plant_config(args):
+    """The plant this calibration flies: `--command-latency`, then `--plant-set` overrides."""
+    from agilepe.config import override
+    from agilepe.transfer.params import PlantConfig
+
+    return override(PlantConfig(command_latency=args.command_latency), args.plant_set)
 
 
 def first_order_step(delay: float, lam: float) -> tuple[float, float]:
@@ -208,7 +223,10 @@ def evaluate(run: str, path: Path, args) -> dict:
     argv = [
         "--pursuer", run, "--evader", "none", "--episodes", str(args.episodes),
         "--seed", str(args.seed), "--json", str(path), "--quiet",
+        "--command-latency", str(args.command_latency),
     ]  # fmt: skip
+    if args.plant_set:
+        argv += ["--plant-set", *args.plant_set]
     if sim2sim_module().main(argv) != 0:
         raise RuntimeError(f"sim2sim failed on {run}")
     return json.loads(path.read_text())["matches"][0]
@@ -359,7 +377,26 @@ def main() -> int:
     ap.add_argument("--runs", default="runs/calibrate_plant", help="folder of the runs")
     ap.add_argument("--reuse", action="store_true", help="reuse runs that already finished")
     ap.add_argument("--json", help="write every number here")
+    ap.add_argument(
+        "--command-latency", type=float, default=None,
+        help="the plant's MAVLink link latency, s (default: PlantConfig's, 3 ms)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--plant-set", nargs="+", default=[], metavar="KEY=VALUE",
+        help="plant config overrides (transfer.params.PlantConfig paths, e.g. "
+        "airframe.body_mass=0.78): calibrate to, and fly on, an unlike vehicle",
+    )  # fmt: skip
     args = ap.parse_args()
+    from agilepe.config import ConfigError
+    from agilepe.transfer.params import PlantConfig
+
+    if args.command_latency is None:
+        args.command_latency = PlantConfig().command_latency
+    try:
+        plant_config(args)
+    except (ConfigError, ValueError) as e:
+        print(f"calibrate_plant.py: --plant-set / --command-latency: {e}", file=sys.stderr)
+        return 2
     args.train_seeds = args.train_seeds or [args.seed]
     fly, why = plant_adapter()
     if fly is None:

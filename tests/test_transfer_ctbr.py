@@ -35,6 +35,22 @@ def test_hover_keeps_rates_at_zero_and_thrust_at_g():
     np.testing.assert_allclose(thrust, G, rtol=0.01)
 
 
+def test_a_believed_hover_thrust_scales_the_delivered_thrust():
+    """A sender that believes the nominal hover thrust flies a 20 % heavier body: the thrust it
+    gets per unit mass is T · h_believed / h_true (what the calibration's gain then measures)."""
+    from dataclasses import replace
+
+    nominal = QUIET.airframe
+    heavy = replace(QUIET, airframe=replace(nominal, body_mass=1.2 * nominal.body_mass))
+    h_believed, h_true = nominal.hover_thrust(G), heavy.airframe.hover_thrust(G)
+    cmd = held(0.5)
+    _, _, exact = fly_ctbr(cmd, DT, cfg=heavy)
+    _, _, believed = fly_ctbr(cmd, DT, cfg=heavy, hover_thrust=h_believed)
+    np.testing.assert_allclose(exact[-50:], G, rtol=0.01)
+    np.testing.assert_allclose(believed[-50:], G * h_believed / h_true, rtol=0.01)
+    assert h_believed / h_true < 0.87  # the case is not trivially near 1
+
+
 @pytest.mark.parametrize(
     ("axis", "size", "tol"),
     [(0, 1.0, 0.05), (1, -1.0, 0.05), (2, 0.5, 0.1)],

@@ -23,6 +23,7 @@ def fly_ctbr(
     cfg: PlantConfig | None = None,
     gravity: float = 9.81,
     latency: bool = True,
+    hover_thrust: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Fly CTBR commands on the MuJoCo plant: (t (N,), rates (N, 3), thrust (N,)).
 
@@ -33,7 +34,8 @@ def fly_ctbr(
     thrust (m/s², along body +z: an ideal accelerometer's specific force without the
     airframe's drag, which the simulator models apart from the actuator). `latency=False`
     leaves out the MAVLink link's `command_latency`; `seed` seeds the gyro noise the rate
-    loop sees.
+    loop sees. `hover_thrust` is the one the sender believes (T → PX4's normalized thrust as
+    T / g · hover_thrust, as `agilepe deploy` sends it); None: the plant's exact one.
     """
     from agilepe.transfer.mujoco_plant import MujocoPlant  # MuJoCo only when a flight is flown
 
@@ -58,7 +60,10 @@ def fly_ctbr(
         k = int(np.searchsorted(arrive, i * dt + 1e-9, side="right")) - 1
         if k != active and k >= 0:
             active = k
-            plant.command(0, commands[k, 0], commands[k, 1:])
+            if hover_thrust is None:
+                plant.command(0, commands[k, 0], commands[k, 1:])
+            else:
+                plant.command_px4(0, commands[k, 0] / gravity * hover_thrust, commands[k, 1:])
         plant.step(1)
         rates[i] = plant.omega[0]
         thrust[i] = plant.thrust[0]
