@@ -358,7 +358,7 @@ def over_seeds(per_seed: list[dict]) -> dict:
     return out
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     """Run step 1 on the plant (and steps 2–3 with --train); say what was and was not run."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--duration", type=float, default=60.0, help="seconds of excitation")
@@ -386,7 +386,7 @@ def main() -> int:
         help="plant config overrides (transfer.params.PlantConfig paths, e.g. "
         "airframe.body_mass=0.78): calibrate to, and fly on, an unlike vehicle",
     )  # fmt: skip
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     from agilepe.config import ConfigError
     from agilepe.transfer.params import PlantConfig
 

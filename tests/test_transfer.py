@@ -383,18 +383,27 @@ def test_same_starts_in_both_simulators_and_one_scorer_for_both():
     assert np.all(s_mj["pursuer_tracking"] > 0)
 
 
-def test_sim2sim_refuses_a_bad_plant_override_naming_the_field(capsys, monkeypatch):
+def _benchmark(name: str, monkeypatch):
+    """benchmarks/NAME.py as a module (registered first: its dataclasses look it up)."""
     import importlib.util
     import sys
     from pathlib import Path
 
-    path = Path(__file__).parent.parent / "benchmarks" / "sim2sim.py"
-    spec = importlib.util.spec_from_file_location("sim2sim_bench", path)
+    path = Path(__file__).parent.parent / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"{name}_bench", path)
     bench = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, spec.name, bench)  # its dataclasses look themselves up
+    monkeypatch.setitem(sys.modules, spec.name, bench)
     spec.loader.exec_module(bench)
-    assert bench.main(["--pursuer", "x", "--plant-set", "airframe.bogus=1"]) == 2
+    return bench
+
+
+@pytest.mark.parametrize(
+    ("name", "argv"), [("sim2sim", ["--pursuer", "x"]), ("calibrate_plant", ["--train"])]
+)
+def test_benchmarks_refuse_a_bad_plant_override_naming_the_field(name, argv, capsys, monkeypatch):
+    bench = _benchmark(name, monkeypatch)
+    assert bench.main([*argv, "--plant-set", "airframe.bogus=1"]) == 2
     assert "airframe.bogus" in capsys.readouterr().err
-    assert bench.main(["--pursuer", "x", "--plant-set", "airframe.body_mass=-1"]) == 2
+    assert bench.main([*argv, "--plant-set", "airframe.body_mass=-1"]) == 2
     err = capsys.readouterr().err
     assert "airframe.body_mass" in err and "[0.005, 50]" in err
