@@ -98,7 +98,7 @@ def step1(args, fly) -> tuple[Calibration, dict]:
     from agilepe.transfer.params import PlantConfig
 
     cfg = SimConfig()
-    plant = plant_config(args)
+    plant = args.plant
     commands = excitation(args.duration, cfg, args.seed, args.yaw_hold, args.yaw_scale)
     # T (m/s²) goes to PX4's normalized thrust through the nominal airframe's hover thrust, as
     # the runtime sends it (the plant's exact one unless --plant-set changed the vehicle): the
@@ -126,14 +126,6 @@ def step1(args, fly) -> tuple[Calibration, dict]:
         "steps": step_comparison(cal, plant),
     }
     return cal, extra
-
-
-def plant_config(args):
-    """The plant this calibration flies: `--command-latency`, then `--plant-set` overrides."""
-    from agilepe.config import override
-    from agilepe.transfer.params import PlantConfig
-
-    return override(PlantConfig(command_latency=args.command_latency), args.plant_set)
 
 
 def first_order_step(delay: float, lam: float) -> tuple[float, float]:
@@ -377,24 +369,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", default="runs/calibrate_plant", help="folder of the runs")
     ap.add_argument("--reuse", action="store_true", help="reuse runs that already finished")
     ap.add_argument("--json", help="write every number here")
-    ap.add_argument(
-        "--command-latency", type=float, default=None,
-        help="the plant's MAVLink link latency, s (default: PlantConfig's, 3 ms)",
-    )  # fmt: skip
-    ap.add_argument(
-        "--plant-set", nargs="+", default=[], metavar="KEY=VALUE",
-        help="plant config overrides (transfer.params.PlantConfig paths, e.g. "
-        "airframe.body_mass=0.78): calibrate to, and fly on, an unlike vehicle",
-    )  # fmt: skip
+    s2s = sim2sim_module()
+    s2s.add_plant_arguments(ap, "calibrate to, and fly on, an unlike vehicle")
     args = ap.parse_args(argv)
     from agilepe.config import ConfigError
-    from agilepe.transfer.params import PlantConfig
 
-    if args.command_latency is None:
-        args.command_latency = PlantConfig().command_latency
     try:
-        plant_config(args)
-    except (ConfigError, ValueError) as e:
+        args.plant = s2s.plant_from(args)
+    except ConfigError as e:
         print(f"calibrate_plant.py: --plant-set / --command-latency: {e}", file=sys.stderr)
         return 2
     args.train_seeds = args.train_seeds or [args.seed]

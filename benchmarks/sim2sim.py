@@ -227,6 +227,29 @@ def plant_note(sets: list[str]) -> str:
     return f", plant {' '.join(sets)} (runtime calibrated to the nominal airframe)" if sets else ""
 
 
+def add_plant_arguments(ap: argparse.ArgumentParser, what_for: str) -> None:
+    """`--command-latency` and `--plant-set`: the plant's vehicle, changed behind the runtime."""
+    ap.add_argument(
+        "--command-latency",
+        type=float,
+        default=PlantConfig().command_latency,
+        help="plant: seconds from the runtime's setpoint to PX4 acting on it (a sensitivity knob)",
+    )
+    ap.add_argument(
+        "--plant-set",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        help="plant config overrides (transfer.params.PlantConfig paths, e.g. "
+        f"airframe.body_mass=0.78); {what_for}",
+    )
+
+
+def plant_from(args: argparse.Namespace) -> PlantConfig:
+    """The plant of `add_plant_arguments`' flags (ConfigError naming a bad field or value)."""
+    return override(PlantConfig(command_latency=args.command_latency), args.plant_set)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Parse the arguments, fly every match, print the table (and write --json)."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -257,28 +280,14 @@ def main(argv: list[str] | None = None) -> int:
         "--episodes", type=int, default=12, help="episodes per match (same starts in both)"
     )
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument(
-        "--command-latency",
-        type=float,
-        default=PlantConfig().command_latency,
-        help="plant: seconds from the runtime's setpoint to PX4 acting on it (a sensitivity knob)",
-    )
-    ap.add_argument(
-        "--plant-set",
-        nargs="+",
-        default=[],
-        metavar="KEY=VALUE",
-        help="plant config overrides (transfer.params.PlantConfig paths, e.g. "
-        "airframe.body_mass=0.78); the runtime stays calibrated to the nominal airframe",
-    )
+    add_plant_arguments(ap, "the runtime stays calibrated to the nominal airframe")
     ap.add_argument("--json", help="write every number (and per-episode scores) here")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)  # fmt: skip
     if args.episodes < 2:
         ap.error("--episodes must be at least 2 (a confidence interval needs two)")
     try:
-        plant_cfg = PlantConfig(command_latency=args.command_latency)
-        plant_cfg = override(plant_cfg, args.plant_set)
+        plant_cfg = plant_from(args)
         todo = matches(args)
         sides = {}
         for p_spec, e_spec in todo:
