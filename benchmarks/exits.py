@@ -27,6 +27,7 @@ from generalization import EXTERNAL_EVADERS, EXTERNAL_PURSUERS  # its sibling in
 from agilepe.env import PursuitEvasion, other
 from agilepe.env.observation import body_axes
 from agilepe.eval.match import play
+from agilepe.league.pool import newest_main
 from agilepe.league.run import load_pools
 from agilepe.policies import names, resolve
 
@@ -101,7 +102,7 @@ def collect(
     rows, played = [], 0
     for role, (policy, pool) in pools.items():
         have = pool.names()
-        pick = member or ("refined" if "refined" in have else have[-1])
+        pick = member or ("refined" if "refined" in have else newest_main(have))
         if pick not in have:
             raise SystemExit(f"error: {run} has no member {pick!r} (members: {', '.join(have)})")
         mine = pool.member_params(have.index(pick))

@@ -34,6 +34,7 @@ from agilepe.control.perception import nearest_opponent, unit
 from agilepe.env import PursuitEvasion, other
 from agilepe.eval.match import play
 from agilepe.eval.stats import mean_ci, wilson
+from agilepe.league.pool import newest_main
 from agilepe.league.run import load_pools
 from agilepe.policies import PopulationPolicy, ScriptedPolicy, names, resolve
 
@@ -163,7 +164,7 @@ def evaluate(runs: list[str], episodes: int, seed: int) -> dict:
         env = env or PursuitEvasion(cfg.train.env)
         for role, (policy, pool) in pools.items():
             names_ = pool.names()
-            final = "refined" if "refined" in names_ else names_[-1]
+            final = "refined" if "refined" in names_ else newest_main(names_)
             for member in dict.fromkeys(["iter0", final]):
                 params = pool.member_params(names_.index(member))
                 for dyn, strength in (("nominal", 0.0), ("randomized", 1.0)):

@@ -51,6 +51,12 @@ class SelfPlayConfig(Validated):
                 f"train.ppo.num_envs = {ppo.num_envs}: each learner's half ({half} arenas) "
                 f"does not split over train.devices = {k}: choose a multiple of {2 * k}"
             )
+        if self.regime == "sp" and self.league.exploiter != "none":
+            raise ConfigError(
+                f"league.exploiter = {self.league.exploiter} applies to fsp and pfsp (an "
+                "exploiter's snapshots join a pool, which naive SP does not play): set it to "
+                "none or choose regime fsp or pfsp"
+            )
         for name in SPLIT_ARENAS_ONLY:
             if self.regime == "sp" and getattr(self.league, name) > 0:
                 raise ConfigError(

@@ -69,6 +69,17 @@ class LeagueConfig(Validated):
     evader_magnet: float = bounded(-1.0, -1.0, 100.0)
     """The learning evader's own magnet weight; −1 (the default): `magnet` for both."""
 
+    exploiter: str = choice("none", "none", "evader", "pursuer", "both")
+    """Roles that get a main exploiter (FSP, PFSP; AlphaStar's league): a third learner on as
+    many arenas as a main learner's, warm-started from the warm-up and never reset, that trains
+    in the rounds only against the other role's current main learner; at each round's end its
+    policy joins its role's pool as `exploitN`, so the main learner meets what it found. none
+    (the default): the paper's league."""
+
+    def exploiter_roles(self) -> tuple[str, ...]:
+        """The roles that have a main exploiter, in `ROLES` order."""
+        return tuple(r for r in ROLES if self.exploiter in (r, "both"))
+
     def magnet_weight(self, role: str) -> float:
         """The magnet weight of a learner of `role`."""
         return _of_role(role, self.magnet, self.evader_magnet)

@@ -32,6 +32,16 @@ iteration and frames when archived, curriculum state dict, and the name of the p
 copied from. Only `name` is enforced; values must be JSON-able for checkpoints."""
 
 
+EXPLOITER_PREFIX = "exploit"
+"""Names of members a main exploiter archived (`league.exploiter`): exploit1, exploit2, …"""
+
+
+def newest_main(names: list[str]) -> str:
+    """The newest of `names` (slot order) that a main learner archived, not an exploiter."""
+    mains = [n for n in names if not n.startswith(EXPLOITER_PREFIX)]
+    return (mains or names)[-1]
+
+
 def _signature(tree: PyTree) -> tuple:
     """(tree structure, per-leaf (shape, dtype)): what must match between members."""
     leaves, treedef = jax.tree.flatten(tree)

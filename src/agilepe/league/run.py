@@ -21,6 +21,8 @@
    frames per role; then both current policies join their pools (warm-started onward: each
    round continues from the previous weights), and each is evaluated against the scripted
    opponent of the other role (`rounds.jsonl`, the paper's per-iteration table).
+   With `league.exploiter` (FSP, PFSP), a role's main exploiter trains on its own arenas
+   against the other role's current learner only, and joins its pool as `exploitN` too.
 3. Refinement (`train.refine`, on by default): the paper's second reward stage, applied to the
    final policies as the last stage of the league: the same strategy for `train.refine.frames`
    frames per role, the smoothness weight ramped up to `refine.smooth_weight` under
@@ -78,6 +80,8 @@ class Side:
     plateau: Plateau
     frames: int = 0
     round_frames: int = 0
+    exploiter_frames: int = 0
+    """Frames of the role's main exploiter (`league.exploiter`), if it has one."""
 
 
 class LeagueRun:
@@ -159,8 +163,9 @@ class LeagueRun:
         self.strategy.start_round(self.pools, 1)
         self.save("round_000")
 
-    def _archive(self, role: Role, name: str, parent: str) -> None:
-        """Add the current `role` policy to its pool; the other side's win rates follow."""
+    def _archive(self, role: Role, name: str, parent: str, exploiter: bool = False) -> None:
+        """Add the current `role` policy (or its main exploiter's) to its pool; the other
+        side's win rates follow."""
         pool, side = self.pools[role], self.sides[role]
         opp = self.sides[other(role)]
         if pool.next_eviction() is not None:
@@ -168,11 +173,12 @@ class LeagueRun:
         meta = {
             "name": name,
             "iteration": self.iteration,
-            "frames": side.frames,
+            "frames": side.exploiter_frames if exploiter else side.frames,
             "curriculum": {"progress": 1.0, "phase": "league", "regime": self.cfg.regime},
             "parent": parent,
         }
-        pool.add(policy_params(self.train_state(role)), meta)
+        ts = self.strategy.exploiter_state(role) if exploiter else self.train_state(role)
+        pool.add(policy_params(ts), meta)
         opp.win_rates.add_member()
 
     # ----- the loop --------------------------------------------------------------------------
@@ -199,10 +205,24 @@ class LeagueRun:
     def step(self) -> dict:
         """One iteration of both learners; returns the logged row."""
         rates = {role: s.win_rates for role, s in self.sides.items()}
-        metrics = self.strategy.step(self.values(), self.pools, rates)
+        values = self.values()
+        metrics = self.strategy.step(values, self.pools, rates)
         row = {}
         for role in ROLES:
             row.update(self._record(role, metrics[role]))
+        if not self.refining:  # exploiters serve the rounds' pools; the refinement adds none
+            for role, m in self.strategy.exploiter_step(values).items():
+                row.update(self._record_exploiter(role, m))
+        return row
+
+    def _record_exploiter(self, role: Role, metrics: dict) -> dict:
+        """One iteration of `role`'s main exploiter: its frames and logged row."""
+        if not all(np.isfinite(metrics[k]) for k in ("policy_loss", "value_loss")):
+            raise FloatingPointError(f"the {role} exploiter diverged in round {self.round + 1}")
+        side = self.sides[role]
+        side.exploiter_frames += self.strategy.frames_per_iteration
+        row = {f"{role}_exploiter/{k}": v for k, v in metrics.items()}
+        row[f"{role}_exploiter/frames"] = side.exploiter_frames
         return row
 
     def _record(self, role: Role, metrics: dict) -> dict:
@@ -284,6 +304,10 @@ class LeagueRun:
                         self._archive(role, name, parent=parent)
                         self.sides[role].round_frames = 0
                         self.sides[role].plateau.reset()
+                    if self.round <= self.cfg.rounds:
+                        for role in self.cfg.league.exploiter_roles():
+                            prev = f"exploit{self.round - 1}" if self.round > 1 else "warmup"
+                            self._archive(role, f"exploit{self.round}", prev, exploiter=True)
                     self._evaluate_round(self.round)
                     if not self.done:
                         self.strategy.start_round(self.pools, self.round + 1)
@@ -354,6 +378,7 @@ class LeagueRun:
                 role: {
                     "frames": s.frames,
                     "round_frames": s.round_frames,
+                    "exploiter_frames": s.exploiter_frames,
                     "win_rates": s.win_rates.state_dict(),
                     "plateau": s.plateau.state_dict(),
                 }
@@ -379,6 +404,7 @@ class LeagueRun:
         for role, s in self.sides.items():
             m = meta["sides"][role]
             s.frames, s.round_frames = m["frames"], m["round_frames"]
+            s.exploiter_frames = m.get("exploiter_frames", 0)
             s.win_rates = WinRates.from_state_dict(m["win_rates"], self.cfg.league)
             s.plateau = Plateau.from_state_dict(m["plateau"])
             self.pools[role] = Pool.restore(tree["pools"][role], meta["pools"][role], cap)

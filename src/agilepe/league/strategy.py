@@ -84,6 +84,15 @@ class Strategy(ABC):
     def restore(self, tree: dict[str, Any]) -> None:
         """Take the carries back from a checkpoint tree shaped like `carries()`."""
 
+    def exploiter_step(self, values: IterationValues) -> dict[str, dict]:
+        """One iteration of each main exploiter against the other role's current learner:
+        {role: metrics (host arrays)}; none by default."""
+        return {}
+
+    def exploiter_state(self, role: Role) -> ppo.TrainState:
+        """The current TrainState of `role`'s main exploiter."""
+        raise KeyError(f"this league has no {role} exploiter")
+
     def log_fields(self, role: Role, pools: dict[str, Pool], win_rates: WinRates) -> dict:
         """Extra per-iteration log fields of `role` (none by default)."""
         return {}
@@ -153,6 +162,9 @@ class SplitArenas(Strategy):
         self.carry: dict[str, Any] = {}
         self.magnets: dict[str, dict | None] = {}
         """Each learner's magnet (its warm-up policy and weight, `ppo.update`), or None."""
+        self.exploiters: dict[str, Trainer] = {}
+        """Each main exploiter's trainer (`league.exploiter`), by the role it plays."""
+        self.exploiter_carry: dict[str, Any] = {}
 
     def build(self, key: jax.Array, warm: dict[str, ppo.TrainState]) -> None:
         """One trainer per role, each against a pool of the other role."""
@@ -175,6 +187,15 @@ class SplitArenas(Strategy):
                 magnet = {**policy_params(warm[role]), "coef": np.float32(weight)}
                 magnet = D.place(magnet, D.replicated_layout(self.mesh, magnet))
             self.magnets[role] = magnet
+        for i, role in enumerate(self.cfg.league.exploiter_roles()):
+            # Its opponent is the other role's learner itself, sampling as it trains.
+            target = t.policy(other(role), deterministic=False, label=other(role))
+            trainer = Trainer(
+                self.env, role, target, t.net, self.ppo, self.total_iterations, self.mesh
+            )
+            carry = trainer.init(jax.random.fold_in(key, len(ROLES) + i))
+            self.exploiters[role] = trainer
+            self.exploiter_carry[role] = trainer.place(carry.replace(train=warm[role]))
 
     def train_state(self, role: Role) -> ppo.TrainState:
         """The train state of `role`'s own trainer."""
@@ -212,13 +233,32 @@ class SplitArenas(Strategy):
             out[role] = D.to_host(metrics)
         return out
 
+    def exploiter_step(self, values: IterationValues) -> dict[str, dict]:
+        """Each main exploiter's iteration on its own arenas, against the current learner."""
+        out = {}
+        for role, trainer in self.exploiters.items():
+            target = policy_params(self.train_state(other(role)))
+            target = D.place(target, D.replicated_layout(self.mesh, target))
+            self.exploiter_carry[role], metrics = trainer.iteration(
+                self.exploiter_carry[role], values, target
+            )
+            out[role] = D.to_host(metrics)
+        return out
+
+    def exploiter_state(self, role: Role) -> ppo.TrainState:
+        """The train state of `role`'s main exploiter."""
+        return self.exploiter_carry[role].train
+
     def carries(self) -> dict[str, Any]:
-        """Both trainers' carries, by role."""
-        return dict(self.carry)
+        """Both trainers' carries, by role, and the exploiters' as `ROLE_exploiter`."""
+        return {**self.carry, **{f"{r}_exploiter": c for r, c in self.exploiter_carry.items()}}
 
     def restore(self, tree: dict[str, Any]) -> None:
-        """Both trainers' carries, placed on the mesh."""
+        """Both trainers' carries (and the exploiters'), placed on the mesh."""
         self.carry = {role: self.trainers[role].place(tree[role]) for role in ROLES}
+        self.exploiter_carry = {
+            role: t.place(tree[f"{role}_exploiter"]) for role, t in self.exploiters.items()
+        }
 
     def log_fields(self, role: Role, pools: dict[str, Pool], win_rates: WinRates) -> dict:
         """The opponents' pool size and the learner's mean win rate against it."""

@@ -97,7 +97,9 @@ def _league_member(path: Path, role: str, selector: str | None, flag: str):
                 f"{flag} {path}@{selector}: names a {want}, but {flag} needs a {role}"
             )
     if name is None:
-        name = members[-1]
+        from agilepe.league.pool import newest_main  # the league package imports this module
+
+        name = newest_main(members)
     if name not in members:
         raise ConfigError(
             f"{flag} {path}@{selector}: no {role} member {name!r} in the league "
