@@ -141,15 +141,19 @@ def test_league_rounds_pools_and_resume(tmp_path, regime):
     # SP's joint rollout runs on every arena: 512 frames per role and iteration, twice a split
     # regime's, so its rounds get twice the frames to keep the same iteration layout.
     # PFSP here also mixes in the scripted opponent and pulls towards the warm-up magnet: the
-    # scripts' memory and the magnet (rebuilt from the warm-up) must survive resume too.
-    split = ["league.scripted_share=0.25", "league.magnet=0.5"]
+    # scripts' memory and the magnet (rebuilt from the warm-up) must survive resume too, and
+    # so must its evader exploiter, whose snapshots join the evader pool after each round.
+    split = ["league.scripted_share=0.25", "league.magnet=0.5", "league.exploiter=evader"]
     sets = TINY + (["round_frames=1024"] if regime == "sp" else split)
     cfg = load_league_config("quick", regime, sets)
     ref = LeagueRun.create(cfg, tmp_path / "ref")
     ref.train()
     assert ref.done and ref.round == 3  # two rounds, then the refinement of the finals
+    mains = ["iter0", "iter1", "iter2", "refined"]
+    exploited = ["iter0", "iter1", "exploit1", "iter2", "exploit2", "refined"]
+    assert ref.pools["pursuer"].names() == mains
+    assert ref.pools["evader"].names() == (exploited if regime == "pfsp" else mains)
     for role in ("pursuer", "evader"):
-        assert ref.pools[role].names() == ["iter0", "iter1", "iter2", "refined"]
         assert ref.pools[role].members()[-1]["parent"] == "iter2"
     rounds = read_rounds(ref.run_dir)
     assert [r["round"] for r in rounds] == [0, 1, 2, 3] and rounds[-1]["name"] == "refined"
@@ -170,7 +174,23 @@ def test_league_rounds_pools_and_resume(tmp_path, regime):
         ):
             np.testing.assert_array_equal(x, y)
     if regime == "pfsp":
-        assert back.sides["pursuer"].win_rates.size == 4
+        assert back.sides["pursuer"].win_rates.size == 6  # the exploiter's two snapshots too
+        assert back.sides["evader"].exploiter_frames == 2 * 512  # the rounds, not the refinement
+        pool = back.pools["evader"]
+        x1, x2, e1 = (
+            pool.member_params(pool.index_of(n)) for n in ("exploit1", "exploit2", "iter1")
+        )
+        # The exploiter learns apart from the main evader, onward from round to round.
+        assert not _same(x1["actor"], e1["actor"]) and not _same(x1["actor"], x2["actor"])
+        # Its one opponent is the pursuer's current learner, passed whole to its trainer.
+        seen, strategy = [], back.strategy
+        trainer = strategy.exploiters["evader"]
+        assert trainer.opponent.role == "pursuer" and not isinstance(trainer.opponent, PoolOpponent)
+        strategy.exploiters["evader"] = SimpleNamespace(
+            iteration=lambda c, v, p: (seen.append(p), trainer.iteration(c, v, p))[1]
+        )
+        strategy.exploiter_step(back.values())
+        assert _same(seen[0], policy_params(back.train_state("pursuer")))
         # Each learner's magnet is its own warm-up policy, and the loss reports the pull.
         warm = LeagueRun.resume(tmp_path / "ref").strategy.magnets
         for role in ("pursuer", "evader"):
@@ -179,6 +199,12 @@ def test_league_rounds_pools_and_resume(tmp_path, regime):
                 np.testing.assert_array_equal(x, np.asarray(y)[0])
         log = (tmp_path / "ref" / "metrics.jsonl").read_text()
         assert '"evader/magnet_kl"' in log
+
+
+def _same(a, b) -> bool:
+    """Two pytrees with equal structure and bit-identical leaves."""
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    return len(la) == len(lb) and all(np.array_equal(x, y) for x, y in zip(la, lb))
 
 
 @pytest.fixture(scope="module")
@@ -328,6 +354,23 @@ def test_magnet_weights_per_role_and_sp_refuses_them():
         load_league_config("quick", "sp", ["league.magnet=0.1"])
     with pytest.raises(Exception, match="magnet = -2.0 is out of range"):
         load_league_config("quick", "pfsp", ["league.magnet=-2"])
+
+
+def test_exploiter_roles_and_sp_refuses_them():
+    roles = {
+        x: load_league_config("quick", "fsp", [f"league.exploiter={x}"]).league.exploiter_roles()
+        for x in ("none", "evader", "pursuer", "both")
+    }
+    assert roles == {
+        "none": (),
+        "evader": ("evader",),
+        "pursuer": ("pursuer",),
+        "both": ("pursuer", "evader"),
+    }
+    with pytest.raises(Exception, match="league.exploiter = evader applies to fsp and pfsp"):
+        load_league_config("quick", "sp", ["league.exploiter=evader"])
+    with pytest.raises(Exception, match="exploiter"):
+        load_league_config("quick", "pfsp", ["league.exploiter=everyone"])
 
 
 def test_scripted_episodes_stay_out_of_the_win_rates(tmp_path):
