@@ -76,6 +76,11 @@ class LeagueConfig(Validated):
     policy joins its role's pool as `exploitN`, so the main learner meets what it found. none
     (the default): the paper's league."""
 
+    exploiter_init: str = choice("warmup", "warmup", "fresh")
+    """How a main exploiter starts: from its role's warm-up policy, playing at the curriculum's
+    end; or `fresh` networks that follow `train.curriculum` over their own frames, as `agilepe
+    exploit` trains a best response (a warm-up policy sits in the basin the scripts taught)."""
+
     def exploiter_roles(self) -> tuple[str, ...]:
         """The roles that have a main exploiter, in `ROLES` order."""
         return tuple(r for r in ROLES if self.exploiter in (r, "both"))

@@ -60,7 +60,7 @@ from agilepe.policies import LearnedPolicy, params_from_state, policy_params, re
 from agilepe.rl import checkpoint as C
 from agilepe.rl import devices as D
 from agilepe.rl.checkpoint import atomic_write
-from agilepe.rl.curriculum import Plateau
+from agilepe.rl.curriculum import Curriculum, Plateau
 from agilepe.rl.learner import IterationValues
 from agilepe.rl.run import TrainRun, curriculum_end
 from agilepe.rl.runlog import RunLogger
@@ -82,6 +82,8 @@ class Side:
     round_frames: int = 0
     exploiter_frames: int = 0
     """Frames of the role's main exploiter (`league.exploiter`), if it has one."""
+    exploiter_curriculum: Curriculum | None = None
+    """A fresh exploiter's own curriculum (`league.exploiter_init: fresh`), else None."""
 
 
 class LeagueRun:
@@ -137,9 +139,23 @@ class LeagueRun:
                 self.cfg.plateau_window, self.cfg.plateau_tolerance, self.cfg.plateau_min_iterations
             )
             self.sides[role] = Side(role, WinRates(self.cfg.league, role), p)
+            if self._fresh_exploiter(role):
+                self.sides[role].exploiter_curriculum = self._curriculum()
         cap = self.cfg.league.pool_capacity
         for role in ROLES:
             self.pools[role] = Pool.create(policy_params(self.train_state(role)), cap)
+
+    def _fresh_exploiter(self, role: Role) -> bool:
+        """`role` has a main exploiter that starts from fresh networks."""
+        league = self.cfg.league
+        return role in league.exploiter_roles() and league.exploiter_init == "fresh"
+
+    def _curriculum(self, state: dict | None = None) -> Curriculum:
+        """The train config's curriculum at its start (or continued from `state`)."""
+        t = self.cfg.train
+        if state is None:
+            return Curriculum(t.curriculum, t.env.fov_half_angle)
+        return Curriculum.from_state_dict(t.curriculum, t.env.fov_half_angle, state)
 
     def train_state(self, role: Role):
         """The current TrainState of `role`'s learner."""
@@ -211,9 +227,17 @@ class LeagueRun:
         for role in ROLES:
             row.update(self._record(role, metrics[role]))
         if not self.refining:  # exploiters serve the rounds' pools; the refinement adds none
-            for role, m in self.strategy.exploiter_step(values).items():
+            ex = {r: self._exploiter_values(r, values) for r in self.cfg.league.exploiter_roles()}
+            for role, m in self.strategy.exploiter_step(ex).items():
                 row.update(self._record_exploiter(role, m))
         return row
+
+    def _exploiter_values(self, role: Role, values: IterationValues) -> IterationValues:
+        """A main exploiter's runtime values: the rounds' own, or its curriculum's (fresh)."""
+        cur = self.sides[role].exploiter_curriculum
+        if cur is None:
+            return values
+        return IterationValues.create(cur.values(), self.cfg.train.env.reward.smooth)
 
     def _record_exploiter(self, role: Role, metrics: dict) -> dict:
         """One iteration of `role`'s main exploiter: its frames and logged row."""
@@ -223,6 +247,11 @@ class LeagueRun:
         side.exploiter_frames += self.strategy.frames_per_iteration
         row = {f"{role}_exploiter/{k}": v for k, v in metrics.items()}
         row[f"{role}_exploiter/frames"] = side.exploiter_frames
+        cur = side.exploiter_curriculum
+        if cur is not None:
+            fov = float(metrics["step_in_fov"])
+            cur.update(side.exploiter_frames, fov if role == "pursuer" else 1.0 - fov)
+            row[f"{role}_exploiter/curriculum_progress"] = cur.progress
         return row
 
     def _record(self, role: Role, metrics: dict) -> dict:
@@ -379,6 +408,11 @@ class LeagueRun:
                     "frames": s.frames,
                     "round_frames": s.round_frames,
                     "exploiter_frames": s.exploiter_frames,
+                    "exploiter_curriculum": (
+                        None
+                        if s.exploiter_curriculum is None
+                        else s.exploiter_curriculum.state_dict()
+                    ),
                     "win_rates": s.win_rates.state_dict(),
                     "plateau": s.plateau.state_dict(),
                 }
@@ -405,6 +439,8 @@ class LeagueRun:
             m = meta["sides"][role]
             s.frames, s.round_frames = m["frames"], m["round_frames"]
             s.exploiter_frames = m.get("exploiter_frames", 0)
+            if m.get("exploiter_curriculum") is not None:
+                s.exploiter_curriculum = self._curriculum(m["exploiter_curriculum"])
             s.win_rates = WinRates.from_state_dict(m["win_rates"], self.cfg.league)
             s.plateau = Plateau.from_state_dict(m["plateau"])
             self.pools[role] = Pool.restore(tree["pools"][role], meta["pools"][role], cap)

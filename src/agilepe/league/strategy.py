@@ -84,9 +84,9 @@ class Strategy(ABC):
     def restore(self, tree: dict[str, Any]) -> None:
         """Take the carries back from a checkpoint tree shaped like `carries()`."""
 
-    def exploiter_step(self, values: IterationValues) -> dict[str, dict]:
-        """One iteration of each main exploiter against the other role's current learner:
-        {role: metrics (host arrays)}; none by default."""
+    def exploiter_step(self, values: dict[str, IterationValues]) -> dict[str, dict]:
+        """One iteration of each main exploiter (with `values[role]`) against the other role's
+        current learner: {role: metrics (host arrays)}; none by default."""
         return {}
 
     def exploiter_state(self, role: Role) -> ppo.TrainState:
@@ -194,8 +194,10 @@ class SplitArenas(Strategy):
                 self.env, role, target, t.net, self.ppo, self.total_iterations, self.mesh
             )
             carry = trainer.init(jax.random.fold_in(key, len(ROLES) + i))
+            if self.cfg.league.exploiter_init == "warmup":
+                carry = trainer.place(carry.replace(train=warm[role]))
             self.exploiters[role] = trainer
-            self.exploiter_carry[role] = trainer.place(carry.replace(train=warm[role]))
+            self.exploiter_carry[role] = carry
 
     def train_state(self, role: Role) -> ppo.TrainState:
         """The train state of `role`'s own trainer."""
@@ -233,14 +235,14 @@ class SplitArenas(Strategy):
             out[role] = D.to_host(metrics)
         return out
 
-    def exploiter_step(self, values: IterationValues) -> dict[str, dict]:
+    def exploiter_step(self, values: dict[str, IterationValues]) -> dict[str, dict]:
         """Each main exploiter's iteration on its own arenas, against the current learner."""
         out = {}
         for role, trainer in self.exploiters.items():
             target = policy_params(self.train_state(other(role)))
             target = D.place(target, D.replicated_layout(self.mesh, target))
             self.exploiter_carry[role], metrics = trainer.iteration(
-                self.exploiter_carry[role], values, target
+                self.exploiter_carry[role], values[role], target
             )
             out[role] = D.to_host(metrics)
         return out
