@@ -144,6 +144,7 @@ def test_league_rounds_pools_and_resume(tmp_path, regime):
     # scripts' memory and the magnet (rebuilt from the warm-up) must survive resume too, and
     # so must its evader exploiter, whose snapshots join the evader pool after each round.
     split = ["league.scripted_share=0.25", "league.magnet=0.5", "league.exploiter=evader"]
+    split += ["league.exploiter_init=fresh"]  # its own curriculum state must resume too
     sets = TINY + (["round_frames=1024"] if regime == "sp" else split)
     cfg = load_league_config("quick", regime, sets)
     ref = LeagueRun.create(cfg, tmp_path / "ref")
@@ -176,6 +177,8 @@ def test_league_rounds_pools_and_resume(tmp_path, regime):
     if regime == "pfsp":
         assert back.sides["pursuer"].win_rates.size == 6  # the exploiter's two snapshots too
         assert back.sides["evader"].exploiter_frames == 2 * 512  # the rounds, not the refinement
+        assert back.sides["evader"].exploiter_curriculum.frames == 2 * 512
+        assert back.sides["pursuer"].exploiter_curriculum is None
         pool = back.pools["evader"]
         x1, x2, e1 = (
             pool.member_params(pool.index_of(n)) for n in ("exploit1", "exploit2", "iter1")
@@ -367,6 +370,21 @@ def test_exploiter_roles_and_sp_refuses_them():
         "pursuer": ("pursuer",),
         "both": ("pursuer", "evader"),
     }
+    # It starts from its role's warm-up policy, or from fresh networks of its own.
+    from agilepe.league.strategy import SplitArenas
+
+    for init in ("warmup", "fresh"):
+        sets = [*TINY, "league.exploiter=evader", f"league.exploiter_init={init}"]
+        cfg = load_league_config("quick", "fsp", sets)
+        env = PursuitEvasion(cfg.train.env)
+        split = SplitArenas(cfg, env, prioritized=False)
+        dims = (env.obs_dim, env.global_state_dim, 4, cfg.train.net, split.ppo, 4)
+        roles = ("pursuer", "evader")
+        warm = {r: ppo.init_train_state(jax.random.PRNGKey(i), *dims) for i, r in enumerate(roles)}
+        split.build(jax.random.PRNGKey(9), warm)
+        assert list(split.exploiters) == ["evader"]
+        mine = split.exploiter_state("evader").actor_params
+        assert _same(mine, warm["evader"].actor_params) == (init == "warmup")
     with pytest.raises(Exception, match="league.exploiter = evader applies to fsp and pfsp"):
         load_league_config("quick", "sp", ["league.exploiter=evader"])
     with pytest.raises(Exception, match="exploiter"):
