@@ -192,7 +192,7 @@ def test_league_rounds_pools_and_resume(tmp_path, regime):
         strategy.exploiters["evader"] = SimpleNamespace(
             iteration=lambda c, v, p: (seen.append(p), trainer.iteration(c, v, p))[1]
         )
-        strategy.exploiter_step(back.values())
+        strategy.exploiter_step({"evader": back.values()})
         assert _same(seen[0], policy_params(back.train_state("pursuer")))
         # Each learner's magnet is its own warm-up policy, and the loss reports the pull.
         warm = LeagueRun.resume(tmp_path / "ref").strategy.magnets
