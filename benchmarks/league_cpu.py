@@ -98,7 +98,7 @@ def main() -> None:
     for regime, r in results.items():
         for role in ("pursuer", "evader"):
             policy, pool = r["pools"][role]
-            finals.append((regime, role, policy, pool.member_params(pool.size - 1)))
+            finals.append((regime, role, policy, pool.member_params(pool.final_slot())))
     env = next(iter(results.values()))["env"]
     ps = [(f"{g} final", pol, prm) for g, role, pol, prm in finals if role == "pursuer"]
     es = [(f"{g} final", pol, prm) for g, role, pol, prm in finals if role == "evader"]

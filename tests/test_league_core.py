@@ -23,6 +23,7 @@ from agilepe.league import (
     sample_opponents,
     sampling_probs,
 )
+from agilepe.league.pool import newest_main
 from agilepe.policies.pool import gather
 
 # ---------------------------------------------------------------- config, priority, sampling
@@ -281,6 +282,16 @@ def test_pool_fills_pads_then_evicts_oldest_but_slot_zero():
     assert [int(s) for s in pool.params["step"]] == [10, 3, 4, 5]
     assert pool.members()[2] == _meta(4) and pool.index_of("m5") == 3
     assert jax.tree.map(lambda p: (p.shape, p.dtype), pool.params) == shapes
+
+
+def test_the_final_member_is_the_newest_main_one_not_an_exploiters():
+    pool = Pool.create(_params(0.0), capacity=4)
+    for i, name in enumerate(["iter0", "iter1", "exploit1"]):
+        pool.add(_params(float(i)), {"name": name})
+    assert pool.final_slot() == 1 and newest_main(pool.names()) == "iter1"
+    pool.add(_params(3.0), {"name": "iter2"})
+    assert pool.final_slot() == 3
+    assert newest_main(["exploit1"]) == "exploit1"  # only exploiters: the newest of them
 
 
 def test_pool_metadata_is_copied():

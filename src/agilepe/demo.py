@@ -48,7 +48,7 @@ def write_case_studies(out: Path, env, pools: dict, result: dict, seed: int) -> 
 
     sides = {}
     for role, (policy, pool) in pools.items():
-        sides[role] = Side(policy, pool.member_params(pool.size - 1), f"final {role}")
+        sides[role] = Side(policy, pool.member_params(pool.final_slot()), f"final {role}")
     scripted = [pair for pair, _ in CASES if pair != (LEARNED, LEARNED)]
     rows = measure(env, sides, scripted, CASE_EPISODES, seed)
     rows.append(measured((LEARNED, LEARNED), result, env))
@@ -115,8 +115,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         ep,
         jax.random.PRNGKey(args.seed + 1),
         CASE_EPISODES,
-        pursuer_params=ppool.member_params(ppool.size - 1),
-        evader_params=epool.member_params(epool.size - 1),
+        pursuer_params=ppool.member_params(ppool.final_slot()),
+        evader_params=epool.member_params(epool.final_slot()),
         env_params=params,
         record=CASE_EPISODES,
     )

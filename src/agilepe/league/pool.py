@@ -93,6 +93,10 @@ class Pool:
         """Slot of the member called `name` (ValueError if absent)."""
         return self.names().index(name)
 
+    def final_slot(self) -> int:
+        """Slot of the newest member a main learner archived (not an exploiter's snapshot)."""
+        return self.index_of(newest_main(self.names()))
+
     def member_params(self, slot: int) -> PyTree:
         """Params of one member (unstacked)."""
         if not 0 <= slot < self.size:
