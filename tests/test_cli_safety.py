@@ -491,6 +491,7 @@ LEAGUE_TINY = [
     "train.evader_opponent=scripted:flee",
     "train.pursuer_opponent=scripted:pn",
     "regime=fsp",
+    "league.exploiter=none",  # a third trainer to compile; its resume is test_league_run's
 ]
 
 

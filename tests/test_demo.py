@@ -48,6 +48,12 @@ def test_demo_runs_a_pfsp_league_reports_and_reruns(tmp_path, capsys):
     result = json.loads(captured.out)
     # iter0-2, the refined finals, and the scripted pursuer
     assert result["rounds"] == 2 and len(result["crosseval"]["rows"]) == 5
+    # The presets' evader exploiter joins the evader pool after each round; the replay and
+    # the case studies still fly the main learners' refined finals.
+    assert [c for c in result["crosseval"]["cols"] if c.startswith("exploit")] == [
+        "exploit1",
+        "exploit2",
+    ]
     assert result["casestudy"] == str(out / "casestudy.png")
 
 

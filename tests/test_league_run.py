@@ -47,6 +47,7 @@ TINY = [
     "train.tensorboard=false",
     "train.evader_opponent=scripted:flee",  # one script compiles faster than the population
     "train.pursuer_opponent=scripted:pn",
+    "league.exploiter=none",  # the presets' exploiter compiles a third trainer: tested alone
 ]
 
 

@@ -30,7 +30,7 @@ PAYOFF_FILES = ("payoff.json", "payoff.csv", "payoff.png")
 
 def load_league_config(preset: str, regime: str | None = None, sets: list[str] | None = None):
     """The league preset over the train preset of the same name, then overrides; validated."""
-    from agilepe.league.config import SPLIT_ARENAS_ONLY, SelfPlayConfig
+    from agilepe.league.config import SPLIT_ARENAS_ONLY_KEYS, SelfPlayConfig
 
     if preset not in presets():
         raise ConfigError(f"unknown preset {preset!r}: choose one of {', '.join(presets())}")
@@ -43,8 +43,8 @@ def load_league_config(preset: str, regime: str | None = None, sets: list[str] |
     for key, raw in map(split_assignment, sets or []):
         if key == "regime":
             final = raw.strip()
-    if final == "sp":  # the presets' scripted share and magnet are for the split arenas only
-        for name in SPLIT_ARENAS_ONLY:
+    if final == "sp":  # the presets' share, magnet and exploiter are for the split arenas only
+        for name in SPLIT_ARENAS_ONLY_KEYS:
             data.get("league", {}).pop(name, None)
     cfg = from_dict(SelfPlayConfig, data)
     try:  # all at once: one override alone may be invalid until a later one lands

@@ -9,7 +9,10 @@ from agilepe.league.matchmaking import LeagueConfig
 from agilepe.rl.config_train import TrainConfig
 
 SPLIT_ARENAS_ONLY = ("scripted_share", "evader_scripted_share", "magnet", "evader_magnet")
-"""The `league` fields that act on FSP's and PFSP's split arenas only (SP refuses them)."""
+"""The numeric `league` fields that act on FSP's and PFSP's split arenas only (SP refuses
+them above 0)."""
+SPLIT_ARENAS_ONLY_KEYS = (*SPLIT_ARENAS_ONLY, "exploiter", "exploiter_init")
+"""Every `league` key a preset sets for the split arenas alone (an SP run drops them)."""
 
 
 @dataclass(frozen=True)
