@@ -180,6 +180,8 @@ def test_league_rounds_pools_and_resume(tmp_path, regime):
         assert back.sides["evader"].exploiter_frames == 2 * 512  # the rounds, not the refinement
         assert back.sides["evader"].exploiter_curriculum.frames == 2 * 512
         assert back.sides["pursuer"].exploiter_curriculum is None
+        parents = {m["name"]: m["parent"] for m in back.pools["evader"].members()}
+        assert (parents["exploit1"], parents["exploit2"]) == (None, "exploit1")  # fresh
         pool = back.pools["evader"]
         x1, x2, e1 = (
             pool.member_params(pool.index_of(n)) for n in ("exploit1", "exploit2", "iter1")

@@ -179,7 +179,7 @@ class LeagueRun:
         self.strategy.start_round(self.pools, 1)
         self.save("round_000")
 
-    def _archive(self, role: Role, name: str, parent: str, exploiter: bool = False) -> None:
+    def _archive(self, role: Role, name: str, parent: str | None, exploiter: bool = False) -> None:
         """Add the current `role` policy (or its main exploiter's) to its pool; the other
         side's win rates follow."""
         pool, side = self.pools[role], self.sides[role]
@@ -196,6 +196,14 @@ class LeagueRun:
         ts = self.strategy.exploiter_state(role) if exploiter else self.train_state(role)
         pool.add(policy_params(ts), meta)
         opp.win_rates.add_member()
+
+    def _archive_exploiters(self) -> None:
+        """Each main exploiter joins its role's pool as `exploitN` (N: the round just ended)."""
+        r, league = self.round, self.cfg.league
+        first = "warmup" if league.exploiter_init == "warmup" else None  # None: from nothing
+        for role in league.exploiter_roles():
+            parent = f"exploit{r - 1}" if r > 1 else first
+            self._archive(role, f"exploit{r}", parent, exploiter=True)
 
     # ----- the loop --------------------------------------------------------------------------
 
@@ -334,9 +342,7 @@ class LeagueRun:
                         self.sides[role].round_frames = 0
                         self.sides[role].plateau.reset()
                     if self.round <= self.cfg.rounds:
-                        for role in self.cfg.league.exploiter_roles():
-                            prev = f"exploit{self.round - 1}" if self.round > 1 else "warmup"
-                            self._archive(role, f"exploit{self.round}", prev, exploiter=True)
+                        self._archive_exploiters()
                     self._evaluate_round(self.round)
                     if not self.done:
                         self.strategy.start_round(self.pools, self.round + 1)
