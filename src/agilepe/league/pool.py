@@ -22,7 +22,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from agilepe.policies.pool import gather
+from agilepe.policies.pool import gather, newest_main
 
 PyTree = Any
 
@@ -30,16 +30,6 @@ METADATA_KEYS = ("name", "iteration", "frames", "curriculum", "parent")
 """Metadata a trainer records per member: its name (unique in the pool, required), training
 iteration and frames when archived, curriculum state dict, and the name of the policy it was
 copied from. Only `name` is enforced; values must be JSON-able for checkpoints."""
-
-
-EXPLOITER_PREFIX = "exploit"
-"""Names of members a main exploiter archived (`league.exploiter`): exploit1, exploit2, …"""
-
-
-def newest_main(names: list[str]) -> str:
-    """The newest of `names` (slot order) that a main learner archived, not an exploiter."""
-    mains = [n for n in names if not n.startswith(EXPLOITER_PREFIX)]
-    return (mains or names)[-1]
 
 
 def _signature(tree: PyTree) -> tuple:

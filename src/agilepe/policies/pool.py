@@ -34,6 +34,16 @@ def gather(pool_params: Any, index) -> Any:
     return jax.tree.map(lambda p: p[index], pool_params)
 
 
+EXPLOITER_PREFIX = "exploit"
+"""Names of pool members a league's main exploiter archived (`league.exploiter`): exploit1, …"""
+
+
+def newest_main(names: list[str]) -> str:
+    """The newest of `names` (slot order) that a main learner archived, not an exploiter."""
+    mains = [n for n in names if not n.startswith(EXPLOITER_PREFIX)]
+    return (mains or names)[-1]
+
+
 @dataclass(frozen=True)
 class PoolOpponent(Policy):
     """Members of a stacked pool, one per arena, as one policy."""

@@ -31,6 +31,7 @@ from agilepe.config import ConfigError, dump_yaml, from_dict, load_yaml, to_dict
 from agilepe.env import PursuitEvasion
 from agilepe.env.roles import other
 from agilepe.policies import Policy, params_from_state, resolve
+from agilepe.policies.pool import newest_main
 from agilepe.rl import checkpoint as C
 from agilepe.rl import devices as D
 from agilepe.rl.config_train import TrainConfig
@@ -97,8 +98,6 @@ def _league_member(path: Path, role: str, selector: str | None, flag: str):
                 f"{flag} {path}@{selector}: names a {want}, but {flag} needs a {role}"
             )
     if name is None:
-        from agilepe.league.pool import newest_main  # the league package imports this module
-
         name = newest_main(members)
     if name not in members:
         raise ConfigError(
