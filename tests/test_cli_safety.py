@@ -338,7 +338,7 @@ def test_a_run_checkpoint_can_be_named(finished, capsys):
         load_spec(str(finished), "evader")
 
 
-def _league_with_members(d: Path, members: int) -> list:
+def _league_with_members(d: Path, members: int, exploiter: bool = False) -> list:
     """A league folder whose checkpoint holds `members` distinct pursuers and evaders, in the
     layout `agilepe.league.run.LeagueRun.save` writes."""
     from agilepe.env import PursuitEvasion
@@ -363,6 +363,8 @@ def _league_with_members(d: Path, members: int) -> list:
     ]
     stacked = jax.tree.map(lambda *x: np.stack(x), *pols)
     names = [{"name": f"iter{i}"} for i in range(members)]
+    if exploiter:  # the last slot is an exploiter's snapshot, which "the newest" skips
+        names[-1] = {"name": "exploit1"}
     d.mkdir(parents=True)
     dump_yaml(cfg, d / "league.yaml")
     meta = {
@@ -384,6 +386,12 @@ def test_league_members_can_be_named(tmp_path, capsys):
         policy, params, _ = load_spec(spec, "pursuer")
         for x, y in zip(jax.tree.leaves(params), jax.tree.leaves(pols[slot])):
             np.testing.assert_array_equal(x, y)
+    x = tmp_path / "X"
+    xpols = _league_with_members(x, 3, exploiter=True)
+    for spec, slot in ((str(x), 1), (f"{x}@exploit1", 2)):
+        _, params, _ = load_spec(spec, "pursuer")
+        for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(xpols[slot])):
+            np.testing.assert_array_equal(a, b)
     assert "iter1" in load_spec(f"{d}@pursuer:iter1", "pursuer")[0].label
     with pytest.raises(ConfigError, match=r"no pursuer member 'iter7'.*iter0, iter1, iter2"):
         load_spec(f"{d}@pursuer:iter7", "pursuer")
