@@ -27,9 +27,9 @@ from generalization import EXTERNAL_EVADERS, EXTERNAL_PURSUERS  # its sibling in
 from agilepe.env import PursuitEvasion, other
 from agilepe.env.observation import body_axes
 from agilepe.eval.match import play
-from agilepe.league.pool import newest_main
 from agilepe.league.run import load_pools
 from agilepe.policies import names, resolve
+from agilepe.policies.pool import newest_main
 
 
 def exits_of(env: PursuitEvasion, result: dict, label: str, opponent: str) -> list[dict]:
@@ -102,7 +102,7 @@ def collect(
     rows, played = [], 0
     for role, (policy, pool) in pools.items():
         have = pool.names()
-        pick = member or ("refined" if "refined" in have else newest_main(have))
+        pick = member or newest_main(have)  # "refined" when the league refined its finals
         if pick not in have:
             raise SystemExit(f"error: {run} has no member {pick!r} (members: {', '.join(have)})")
         mine = pool.member_params(have.index(pick))

@@ -34,9 +34,9 @@ from agilepe.control.perception import nearest_opponent, unit
 from agilepe.env import PursuitEvasion, other
 from agilepe.eval.match import play
 from agilepe.eval.stats import mean_ci, wilson
-from agilepe.league.pool import newest_main
 from agilepe.league.run import load_pools
 from agilepe.policies import PopulationPolicy, ScriptedPolicy, names, resolve
+from agilepe.policies.pool import newest_main
 
 
 def jink(ctx: S.Ctx, view, mem, key, speed):
@@ -164,7 +164,7 @@ def evaluate(runs: list[str], episodes: int, seed: int) -> dict:
         env = env or PursuitEvasion(cfg.train.env)
         for role, (policy, pool) in pools.items():
             names_ = pool.names()
-            final = "refined" if "refined" in names_ else newest_main(names_)
+            final = newest_main(names_)  # "refined" when the league refined its finals
             for member in dict.fromkeys(["iter0", final]):
                 params = pool.member_params(names_.index(member))
                 for dyn, strength in (("nominal", 0.0), ("randomized", 1.0)):

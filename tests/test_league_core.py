@@ -23,8 +23,7 @@ from agilepe.league import (
     sample_opponents,
     sampling_probs,
 )
-from agilepe.league.pool import newest_main
-from agilepe.policies.pool import gather
+from agilepe.policies.pool import gather, newest_main
 
 # ---------------------------------------------------------------- config, priority, sampling
 
