@@ -54,6 +54,7 @@ bench-learn: $(STAMP)  ## learning from scratch against scripted opponents, 15 m
 
 bench-league: $(STAMP)  ## SP, FSP and PFSP leagues on the quick preset, same frame budget
 	$(PY) benchmarks/league_cpu.py
+	$(PY) benchmarks/generalization.py runs/league_cpu/sp runs/league_cpu/fsp runs/league_cpu/pfsp
 
 lock: $(STAMP)  ## re-pin requirements.lock from the current environment
 	$(PY) -m pip freeze --exclude-editable | grep -v '^agilepe' > requirements.lock.new && mv requirements.lock.new requirements.lock

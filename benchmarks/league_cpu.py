@@ -1,6 +1,7 @@
 """SP, FSP and PFSP on the quick preset with the same frame budget, on the CPU.
 
     python benchmarks/league_cpu.py [--rounds 5] [--round-frames 3000000] [--sp-seeds 3]
+                                    [--exploit-frames 6000000] [--exploit-seeds 1]
                                     [--out DIR] [--json]
 
 Each regime runs `agilepe league` (warm-up, then `--rounds` rounds of at most `--round-frames`
@@ -11,7 +12,11 @@ The script prints, per regime: the per-round table against the scripted opponent
 cross-evaluation matrix (learned pools plus the scripted row and column) with its Nash value,
 and then the cross-regime match: each regime's final pursuer against every regime's final
 evader. With `--sp-seeds N`, naive SP also runs seeds 1 … N−1 (each with its own warm-up) and
-the script prints their training in-FOV curves across seeds and draws `sp_curves.png`. Runs are kept in `--out` (default `runs/league_cpu`) and resumed if present.
+the script prints their training in-FOV curves across seeds and draws `sp_curves.png`. Last, the exploitability of the shared warm-up's policies and of every
+regime's finals: for each, `--exploit-seeds` fresh best responses of the other role train for
+`--exploit-frames` frames against it held fixed (as `agilepe exploit` does) and the highest
+payoff they reach is its estimate (lower = harder to exploit). Runs are kept in `--out`
+(default `runs/league_cpu`) and resumed if present.
 """
 
 from __future__ import annotations
@@ -23,8 +28,11 @@ import sys
 import time
 from pathlib import Path
 
+from agilepe.env.roles import other as other_role
 from agilepe.eval.crosseval import payoff_of_policies
 from agilepe.league.commands import crosseval_league, load_league_config
+from agilepe.league.exploit import exploit_config
+from agilepe.league.exploit import payoff as exploit_payoff
 from agilepe.league.report import (
     curves_markdown,
     payoff_markdown,
@@ -46,6 +54,11 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=64, help="cross-evaluation episodes per pair")
     p.add_argument("--regimes", nargs="+", default=list(REGIMES), choices=REGIMES)
     p.add_argument("--sp-seeds", type=int, default=3, help="naive SP seeds for the learning curves")
+    p.add_argument(
+        "--exploit-frames", type=int, default=6_000_000, help="per best response (0: none)"
+    )
+    p.add_argument("--exploit-seeds", type=int, default=1, help="best responses per target")
+    p.add_argument("--exploit-episodes", type=int, default=256)
     p.add_argument("--out", default="runs/league_cpu")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
@@ -103,11 +116,12 @@ def main() -> None:
     ps = [(f"{g} final", pol, prm) for g, role, pol, prm in finals if role == "pursuer"]
     es = [(f"{g} final", pol, prm) for g, role, pol, prm in finals if role == "evader"]
     match = payoff_of_policies(env, ps, es, args.episodes)
+    exploits = exploitability(out, list(results), args) if args.exploit_frames > 0 else []
     if args.json:
         clean = {
             g: {k: v for k, v in r.items() if k not in ("env", "pools")} for g, r in results.items()
         }
-        print(json.dumps({"regimes": clean, "cross_regime": match}))
+        print(json.dumps({"regimes": clean, "cross_regime": match, "exploitability": exploits}))
         return
     for regime, r in results.items():
         n = r["crosseval"]["nash"]
@@ -120,11 +134,74 @@ def main() -> None:
         )
     print("\n## Cross-regime: final pursuers (rows) vs final evaders (columns)\n")
     print(payoff_markdown(match))
+    if exploits:
+        print(f"\n## Exploitability ({args.exploit_frames / 1e6:g} M frames per best response)\n")
+        print(exploit_markdown(exploits))
     if curves_text:
         print(f"\n## Naive SP across seeds ({out / 'sp_curves.png'})\n")
         print(curves_text)
         for d in curve_runs[1:]:
             print(f"\n{d}:\n\n{report_markdown(d)}")
+
+
+def exploitability(out: Path, regimes: list[str], args: argparse.Namespace) -> list[dict]:
+    """Best responses against the warm-up's policies and every regime's finals, one row per
+    target: the highest payoff over the exploiter seeds, and every seed's result."""
+    targets = [("warm-up", f"{out / regimes[0]}@{{role}}:iter0")]
+    targets += [(f"{g} final", str(out / g)) for g in regimes]  # a league alone: its final
+    rows = []
+    for label, spec in targets:
+        for role in ("pursuer", "evader"):
+            target = spec.format(role=role)
+            runs = [
+                _best_response(out, label, target, other_role(role), seed, args)
+                for seed in range(args.exploit_seeds)
+            ]
+            best = max(runs, key=lambda r: r["exploit_payoff"])
+            rows.append({"target": label, "role": role, "best": best, "runs": runs})
+    return rows
+
+
+def _best_response(
+    out: Path, label: str, target: str, role: str, seed: int, args: argparse.Namespace
+) -> dict:
+    """One exploiter of `role` against `target`: trained (or resumed), then evaluated once."""
+    path = out / "exploit" / f"{label.replace(' ', '_')}-{other_role(role)}-s{seed}"
+    done = path / "exploit.json"
+    if done.exists():
+        return json.loads(done.read_text())
+    if (path / "config.yaml").exists():
+        run = TrainRun.resume(path)
+    else:
+        run = TrainRun.create(exploit_config(target, role, args.exploit_frames, seed), path)
+    print(f"exploiting {target} with a fresh {role} in {path}", file=sys.stderr, flush=True)
+    run.train()
+    result = exploit_payoff(path, target, role, args.exploit_episodes, seed)
+    done.write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
+def exploit_markdown(rows: list[dict]) -> str:
+    """Targets (rows) by role: the best payoff, and the best exploiter's exits in brackets."""
+    lines = [
+        "| target | pursuer, by an evader | evader, by a pursuer |",
+        "| --- | ---: | ---: |",
+    ]
+    for label in dict.fromkeys(r["target"] for r in rows):
+        cells = []
+        for role in ("pursuer", "evader"):
+            b = next(r for r in rows if r["target"] == label and r["role"] == role)["best"]
+            pay = ", ".join(f"{r['exploit_payoff']:.2f}" for r in _runs(rows, label, role))
+            cells.append(
+                f"{b['exploit_payoff']:.2f} (of {pay}; P {100 * b['pursuer_oob']:.0f} % / "
+                f"E {100 * b['evader_oob']:.0f} % out)"
+            )
+        lines.append(f"| {label} | {cells[0]} | {cells[1]} |")
+    return "\n".join(lines)
+
+
+def _runs(rows: list[dict], label: str, role: str) -> list[dict]:
+    return next(r for r in rows if r["target"] == label and r["role"] == role)["runs"]
 
 
 def _share_warmup(out: Path, path: Path) -> None:
