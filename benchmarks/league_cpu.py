@@ -28,11 +28,11 @@ import sys
 import time
 from pathlib import Path
 
+from agilepe.env.roles import ROLES
 from agilepe.env.roles import other as other_role
 from agilepe.eval.crosseval import payoff_of_policies
 from agilepe.league.commands import crosseval_league, load_league_config
-from agilepe.league.exploit import exploit_config
-from agilepe.league.exploit import payoff as exploit_payoff
+from agilepe.league.exploit import RESULT_FILE, exploit_config, record
 from agilepe.league.report import (
     curves_markdown,
     payoff_markdown,
@@ -146,15 +146,15 @@ def main() -> None:
 
 def exploitability(out: Path, regimes: list[str], args: argparse.Namespace) -> list[dict]:
     """Best responses against the warm-up's policies and every regime's finals, one row per
-    target: the highest payoff over the exploiter seeds, and every seed's result."""
-    targets = [("warm-up", f"{out / regimes[0]}@{{role}}:iter0")]
-    targets += [(f"{g} final", str(out / g)) for g in regimes]  # a league alone: its final
+    target and role: the highest payoff over the exploiter seeds, and every seed's result."""
+    targets = [("warm-up", out / regimes[0], "iter0")]
+    targets += [(f"{g} final", out / g, None) for g in regimes]  # a league alone: its final
     rows = []
-    for label, spec in targets:
-        for role in ("pursuer", "evader"):
-            target = spec.format(role=role)
+    for label, league, member in targets:
+        for role in ROLES:
+            target = f"{league}@{role}:{member}" if member else str(league)
             runs = [
-                _best_response(out, label, target, other_role(role), seed, args)
+                _best_response(out, label, target, role, seed, args)
                 for seed in range(args.exploit_seeds)
             ]
             best = max(runs, key=lambda r: r["exploit_payoff"])
@@ -163,45 +163,41 @@ def exploitability(out: Path, regimes: list[str], args: argparse.Namespace) -> l
 
 
 def _best_response(
-    out: Path, label: str, target: str, role: str, seed: int, args: argparse.Namespace
+    out: Path, label: str, target: str, target_role: str, seed: int, args: argparse.Namespace
 ) -> dict:
-    """One exploiter of `role` against `target`: trained (or resumed), then evaluated once."""
-    path = out / "exploit" / f"{label.replace(' ', '_')}-{other_role(role)}-s{seed}"
-    done = path / "exploit.json"
-    if done.exists():
-        return json.loads(done.read_text())
+    """One exploiter of the other role against `target`: trained (or resumed), evaluated once."""
+    path = out / "exploit" / f"{label.replace(' ', '_')}-{target_role}-s{seed}"
+    if (path / RESULT_FILE).exists():
+        return json.loads((path / RESULT_FILE).read_text())
+    role = other_role(target_role)
     if (path / "config.yaml").exists():
         run = TrainRun.resume(path)
     else:
         run = TrainRun.create(exploit_config(target, role, args.exploit_frames, seed), path)
     print(f"exploiting {target} with a fresh {role} in {path}", file=sys.stderr, flush=True)
     run.train()
-    result = exploit_payoff(path, target, role, args.exploit_episodes, seed)
-    done.write_text(json.dumps(result, indent=2) + "\n")
-    return result
+    return record(path, target, role, args.exploit_episodes, seed)
 
 
 def exploit_markdown(rows: list[dict]) -> str:
-    """Targets (rows) by role: the best payoff, and the best exploiter's exits in brackets."""
+    """Targets (rows) by role: the best payoff, every seed's, and the best one's exits."""
+    by = {(r["target"], r["role"]): r for r in rows}
     lines = [
         "| target | pursuer, by an evader | evader, by a pursuer |",
         "| --- | ---: | ---: |",
     ]
     for label in dict.fromkeys(r["target"] for r in rows):
         cells = []
-        for role in ("pursuer", "evader"):
-            b = next(r for r in rows if r["target"] == label and r["role"] == role)["best"]
-            pay = ", ".join(f"{r['exploit_payoff']:.2f}" for r in _runs(rows, label, role))
+        for role in ROLES:
+            row = by[label, role]
+            b = row["best"]
+            pay = ", ".join(f"{r['exploit_payoff']:.2f}" for r in row["runs"])
             cells.append(
                 f"{b['exploit_payoff']:.2f} (of {pay}; P {100 * b['pursuer_oob']:.0f} % / "
                 f"E {100 * b['evader_oob']:.0f} % out)"
             )
         lines.append(f"| {label} | {cells[0]} | {cells[1]} |")
     return "\n".join(lines)
-
-
-def _runs(rows: list[dict], label: str, role: str) -> list[dict]:
-    return next(r for r in rows if r["target"] == label and r["role"] == role)["runs"]
 
 
 def _share_warmup(out: Path, path: Path) -> None:
