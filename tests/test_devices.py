@@ -10,8 +10,10 @@ except for the association of float32 additions: each device sums its half of ev
 mean (PPO losses, hence gradients, and the running normalizer statistics) and an all-reduce
 adds the halves. Measured after 3 iterations of the tiny run: parameters differ by at most
 6e-8 in absolute value (float32 rounding of values of order 0.1), 2e-5 of how far training
-moved them. The tests allow 1e-6, and require the difference to be below 1e-3 of the movement,
-so a wrong gradient average (a sum, or one device's half) fails them. The rollouts themselves
+moved them; the value normalizer's statistics (of order 10–40) by one ulp, so differences
+are relative to the value where it exceeds 1. The tests allow 1e-6, and require the
+difference to be below 1e-3 of the movement, so a wrong gradient average (a sum, or one
+device's half) fails them. The rollouts themselves
 are the same bits on either count.
 """
 
@@ -51,11 +53,14 @@ def _load(out: Path, name: str) -> dict[str, np.ndarray]:
 
 
 def _max_diff(a: dict, b: dict) -> float:
+    """Largest difference over every float leaf, relative where |b| > 1 (float32 rounding of
+    the value normalizer's statistics, of order 10–40, is one ulp of them: 4e-6)."""
     assert a.keys() == b.keys()
     worst = 0.0
     for k in a:
         if a[k].dtype.kind == "f":
-            worst = max(worst, float(np.max(np.abs(a[k] - b[k]), initial=0.0)))
+            scaled = np.abs(a[k] - b[k]) / np.maximum(np.abs(b[k]), 1.0)
+            worst = max(worst, float(np.max(scaled, initial=0.0)))
         else:
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     return worst

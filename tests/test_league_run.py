@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from agilepe.cli import main
-from agilepe.env import EnvConfig, PursuitEvasion
+from agilepe.env import EnvConfig, PursuitEvasion, batch_reset
 from agilepe.eval.crosseval import payoff_matrix, payoff_of_policies
 from agilepe.eval.table import scripted_table
 from agilepe.league.commands import load_league_config
@@ -277,7 +277,7 @@ def test_mixed_opponent_share_draws_and_scripted_arenas(env):
     pool = Pool.create(member(env, jax.random.PRNGKey(0), bias=5.0), 2)
     pool.add(member(env, jax.random.PRNGKey(0), bias=5.0), {"name": "m"})
     b = 4096
-    obs_env, state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(1), b))
+    obs_env, state = batch_reset(env, jax.random.PRNGKey(1), b)
     mem = opp.init(jax.random.PRNGKey(2), env, b)
     act = jax.jit(lambda p, k, m: opp.act(p, env, k, obs_env, state, m))
     params = lambda share: {"pool": pool.params, "probs": jnp.array([1.0, 0.0]), "share": share}
@@ -496,7 +496,6 @@ def test_export_names_a_league_member(fsp_run, tmp_path, capsys):
     assert onnx_policy.info.checkpoint == "iter1" and onnx_policy.info.source_run == spec
     policy, params, cfg = load_spec(spec, "pursuer")
     env = PursuitEvasion(cfg.env)
-    from agilepe.env import batch_reset
     from agilepe.policies.learned import action_offset
     from agilepe.sim.commands import clip_action
 

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from agilepe.env import ROLES, EnvConfig, PursuitEvasion, other
+from agilepe.env import ROLES, EnvConfig, PursuitEvasion, batch_reset, other
 from agilepe.eval.match import play
 from agilepe.policies import (
     LearnedPolicy,
@@ -200,7 +200,7 @@ def test_population_draws_a_member_per_arena_and_holds_it_for_the_episode(env):
     up, down = ConstantPolicy("evader", CLIMB), ConstantPolicy("evader", (-1.0, 0.0, 0.0, 0.0))
     pop = PopulationPolicy((up, down))
     b = 1024
-    obs, state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), b))
+    obs, state = batch_reset(env, jax.random.PRNGKey(0), b)
     act = jax.jit(lambda k, m: pop.act(None, env, k, obs, state, m))
     a, mem = act(jax.random.PRNGKey(1), pop.init(jax.random.PRNGKey(2), env, b))
     which = np.asarray(mem["which"])

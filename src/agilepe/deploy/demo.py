@@ -81,7 +81,7 @@ def sim_match(pursuer, evader, duration: float, obstacles=()) -> MatchResult:
 
     env = PursuitEvasion(pursuer.info.env_config)
     params = env.default_params().replace(randomization=jnp.float32(0.0))
-    _, state = env.reset(jax.random.PRNGKey(0), params)
+    _, state = jax.jit(env.reset)(jax.random.PRNGKey(0), params)  # compiled: op by op is slow
     pos = jnp.asarray([START_P, START_E], jnp.float32)
     yaw = jnp.full((2,), YAW, jnp.float32)
     quat = Q.from_euler(jnp.zeros(2), jnp.zeros(2), yaw)

@@ -23,7 +23,7 @@ from flax import struct
 from jax import Array
 from jax.sharding import Mesh
 
-from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion, reset_finished
+from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion, batch_reset, reset_finished
 from agilepe.env.roles import ROLES
 from agilepe.policies.learned import action_offset
 from agilepe.policies.networks import NetworkConfig
@@ -87,7 +87,8 @@ class JointTrainer:
                 role: lr.init(k, self.total_iterations)
                 for (role, lr), k in zip(self.learners.items(), (k_p, k_e), strict=True)
             }
-        obs, state = jax.vmap(self.env.reset)(jax.random.split(k_env, self.ppo.num_envs))
+        # One compiled reset: run op by op it took 15 s of a first start (32 arenas, CPU).
+        obs, state = batch_reset(self.env, k_env, self.ppo.num_envs)
         return self.place(JointCarry(dict(trains), state, obs, key))
 
     @functools.partial(jax.jit, static_argnums=0)

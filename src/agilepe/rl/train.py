@@ -27,7 +27,7 @@ from flax import struct
 from jax import Array
 from jax.sharding import Mesh
 
-from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion, reset_finished
+from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion, batch_reset, reset_finished
 from agilepe.env.roles import Role
 from agilepe.policies.base import Memory, Policy
 from agilepe.policies.learned import action_offset
@@ -92,7 +92,8 @@ class Trainer:
         """Fresh networks, optimizer, arenas and opponent memory (placed on the mesh)."""
         k_net, k_env, k_opp, key = jax.random.split(key, 4)
         ts = self.learner.init(k_net, self.total_iterations)
-        obs, state = jax.vmap(self.env.reset)(jax.random.split(k_env, self.ppo.num_envs))
+        # One compiled reset: run op by op it took 15 s of a first start (32 arenas, CPU).
+        obs, state = batch_reset(self.env, k_env, self.ppo.num_envs)
         memory = self.opponent.init(k_opp, self.env, self.ppo.num_envs)
         return self.place(Carry(ts, state, obs, memory, key))
 
