@@ -15,6 +15,13 @@ if "AGILEPE_COMPILE_CACHE" not in os.environ:
     atexit.register(shutil.rmtree, _cache, ignore_errors=True)
     os.environ["AGILEPE_COMPILE_CACHE"] = _cache
 
+# The suite compiles thousands of small programs and runs each briefly: LLVM's optimization
+# of them cost more than it saved (the suite took 12 % longer with it). A user's own level,
+# if set, wins.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    _flags = os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
+    os.environ["XLA_FLAGS"] = _flags.strip()
+
 from agilepe.cli_support import enable_compilation_cache  # noqa: E402
 from agilepe.sim.config import ActuatorConfig, RandomizationConfig, SimConfig  # noqa: E402
 
