@@ -27,7 +27,7 @@ def out_of_bounds(pos: Array, cfg: EnvConfig) -> Array:
 
 
 def boundary_distances(pos: Array, cfg: EnvConfig) -> Array:
-    """Distances (…, 6) to the six faces: −x, +x, −y, +y, floor, ceiling."""
+    """Distances (…, 6) to the six faces: −x, −y, floor, +x, +y, ceiling."""
     lo, hi = lower_upper(cfg)
     return jnp.concatenate([pos - lo, hi - pos], axis=-1)
 
