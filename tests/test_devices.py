@@ -13,8 +13,7 @@ adds the halves. Measured after 3 iterations of the tiny run: parameters differ 
 moved them; the value normalizer's statistics (of order 10–40) by one ulp, so differences
 are relative to the value where it exceeds 1. The tests allow 1e-6, and require the
 difference to be below 1e-3 of the movement, so a wrong gradient average (a sum, or one
-device's half) fails them. The rollouts themselves
-are the same bits on either count.
+device's half) fails them. The rollouts themselves are the same bits on either count.
 """
 
 from __future__ import annotations

@@ -483,7 +483,7 @@ def initial_velocity(key: Array, agents: int, top_speed: Array) -> Array:
 
 
 def batch_reset(env: PursuitEvasion, key: Array, num_envs: int, params: EnvParams | None = None):
-    """Reset `num_envs` arenas at once (vmapped)."""
+    """Reset `num_envs` arenas at once, in one compiled program (op by op it is slow)."""
     params = env.default_params() if params is None else params
     return _batch_reset_jit(env, jax.random.split(key, num_envs), params)
 

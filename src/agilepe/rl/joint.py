@@ -87,7 +87,6 @@ class JointTrainer:
                 role: lr.init(k, self.total_iterations)
                 for (role, lr), k in zip(self.learners.items(), (k_p, k_e), strict=True)
             }
-        # One compiled reset: run op by op it took 15 s of a first start (32 arenas, CPU).
         obs, state = batch_reset(self.env, k_env, self.ppo.num_envs)
         return self.place(JointCarry(dict(trains), state, obs, key))
 

@@ -92,7 +92,6 @@ class Trainer:
         """Fresh networks, optimizer, arenas and opponent memory (placed on the mesh)."""
         k_net, k_env, k_opp, key = jax.random.split(key, 4)
         ts = self.learner.init(k_net, self.total_iterations)
-        # One compiled reset: run op by op it took 15 s of a first start (32 arenas, CPU).
         obs, state = batch_reset(self.env, k_env, self.ppo.num_envs)
         memory = self.opponent.init(k_opp, self.env, self.ppo.num_envs)
         return self.place(Carry(ts, state, obs, memory, key))

@@ -17,7 +17,13 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from agilepe.env.pursuit_evasion import EnvParams, EnvState, PursuitEvasion, select_arenas
+from agilepe.env.pursuit_evasion import (
+    EnvParams,
+    EnvState,
+    PursuitEvasion,
+    batch_reset,
+    select_arenas,
+)
 from agilepe.policies.base import Policy
 from agilepe.sim import quaternion as Q
 from agilepe.transfer.score import Batch
@@ -29,13 +35,7 @@ def initial_states(
     """`episodes` fresh episode states (batched), one reset key each."""
     if episodes < 1:
         raise ValueError(f"episodes = {episodes} must be ≥ 1")
-    params = env.default_params() if params is None else params
-    return _reset(env, jax.random.split(key, episodes), params)
-
-
-@functools.partial(jax.jit, static_argnums=0)
-def _reset(env: PursuitEvasion, keys: Array, params: EnvParams) -> EnvState:
-    return jax.vmap(lambda k: env.reset(k, params)[1])(keys)
+    return batch_reset(env, key, episodes, params)[1]
 
 
 def start_poses(states: EnvState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
