@@ -338,6 +338,18 @@ def test_a_run_checkpoint_can_be_named(finished, capsys):
         load_spec(str(finished), "evader")
 
 
+def test_a_checkpoint_of_another_observation_layout_is_refused_by_name(finished, tmp_path):
+    # A policy trained before the layout changed (own attitude as a quaternion: 2 fewer
+    # numbers) must get an error that says so, not a broadcasting failure inside JAX.
+    tree, meta = C.load(finished)
+    stats = tree["pursuer"]["train"]["obs_stats"]
+    for k in ("mean", "var"):
+        stats[k] = np.asarray(stats[k])[..., :-2]
+    old = C.save(tmp_path / "old", "final", tree, meta)
+    with pytest.raises(ConfigError, match=r"trained on observations of \d+ numbers; this version"):
+        load_spec(str(old), "pursuer")
+
+
 def _league_with_members(d: Path, members: int, exploiter: bool = False) -> list:
     """A league folder whose checkpoint holds `members` distinct pursuers and evaders, in the
     layout `agilepe.league.run.LeagueRun.save` writes."""

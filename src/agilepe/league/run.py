@@ -477,7 +477,7 @@ def load_pools(run_dir: str | Path) -> tuple[SelfPlayConfig, dict[str, tuple[Lea
     out = {}
     for role in ROLES:
         raw = tree["pools"][role]
-        params = params_from_state(raw["actor"], raw["obs_stats"])
+        params = params_from_state(raw["actor"], raw["obs_stats"], cfg.train.env, str(run_dir))
         pool = Pool.restore(params, meta["pools"][role], cap)
         out[role] = (cfg.train.policy(role, deterministic=True, label=role), pool)
     return cfg, out

@@ -14,6 +14,9 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from agilepe.config import ConfigError
+from agilepe.env.config import EnvConfig
+from agilepe.env.observation import obs_dim
 from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion
 from agilepe.env.roles import Role
 from agilepe.policies import normalize as N
@@ -52,9 +55,18 @@ def policy_dist(
     return actor_dist(params["actor"], obs, net)
 
 
-def params_from_state(actor: dict, obs_stats: dict) -> dict:
-    """Policy params from a checkpoint's raw state dicts (as `checkpoint.load` returns them)."""
+def params_from_state(
+    actor: dict, obs_stats: dict, env_cfg: EnvConfig | None = None, source: str = "checkpoint"
+) -> dict:
+    """Policy params from a checkpoint's raw state dicts (as `checkpoint.load` returns them),
+    checked against the observation length of `env_cfg` when given."""
     stats = N.RunningStats(**{k: jnp.asarray(v) for k, v in obs_stats.items()})
+    if env_cfg is not None and stats.mean.shape[-1] != obs_dim(env_cfg):
+        raise ConfigError(
+            f"{source} was trained on observations of {stats.mean.shape[-1]} numbers; this "
+            f"version builds {obs_dim(env_cfg)} for its environment (the observation layout "
+            "changed, see env/observation.py): train it again with this version"
+        )
     return {"actor": jax.tree.map(jnp.asarray, actor), "obs_stats": stats}
 
 

@@ -59,7 +59,7 @@ def load_learned(run_dir: str | Path, role: str, deterministic: bool = True) -> 
         have = ", ".join(sorted(tree)) or "none"
         raise ConfigError(f"{run_dir} holds no {role} (its learning roles: {have})")
     ts = tree[role]["train"]
-    params = params_from_state(ts["actor_params"], ts["obs_stats"])
+    params = params_from_state(ts["actor_params"], ts["obs_stats"], cfg.env, str(run_dir))
     return cfg.policy(role, deterministic, label=str(run_dir)), params, cfg
 
 
@@ -109,7 +109,7 @@ def _league_member(path: Path, role: str, selector: str | None, flag: str):
     except (ConfigError, KeyError) as e:
         raise C.CheckpointError(f"{path}: its stored config is not valid here: {e}") from None
     raw = tree["pools"][role]
-    stacked = params_from_state(raw["actor"], raw["obs_stats"])
+    stacked = params_from_state(raw["actor"], raw["obs_stats"], cfg.env, str(path))
     slot = members.index(name)
     return jax.tree.map(lambda x: x[slot], stacked), cfg, name
 
