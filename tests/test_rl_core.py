@@ -410,6 +410,43 @@ def test_a_magnet_holds_the_policy_near_it():
     assert held_last < free_last - 0.3
 
 
+def _half_bandit(iters: int, symmetry_coef: float) -> float:
+    """A bandit seen only at o₀ > 0 whose target a* = (tanh o₀, tanh(o₁ − o₂)) is symmetric
+    under o₀ → −o₀, a₀ → −a₀; the mean action's squared error on the unseen mirror half."""
+    net = NetworkConfig(actor_hidden=(64, 64), critic_hidden=(64, 64))
+    cfg = PPOConfig(num_envs=256, num_steps=1, learning_rate=1e-3, symmetry_coef=symmetry_coef)
+    flip_o, flip_a = jnp.array([-1.0, 1, 1, 1]), jnp.array([-1.0, 1])
+    target = lambda o: jnp.stack([jnp.tanh(o[:, 0]), jnp.tanh(o[:, 1] - o[:, 2])], -1)
+    mirror = lambda obs, a, key: (obs * flip_o, a * flip_a)
+    ts = init_train_state(jax.random.PRNGKey(0), 4, 4, 2, net, cfg, iters * cfg.steps_per_update)
+    n = cfg.num_envs
+
+    def iteration(ts, key):
+        k_obs, k_act, k_upd = jax.random.split(key, 3)
+        obs = jnp.abs(jax.random.normal(k_obs, (n, 4))) * jnp.array([1.0, 1, 1, 0]) + 0.1
+        actions, logp = act(ts, k_act, obs, net, cfg)
+        values, raw = predict_values(ts, obs, net, cfg)
+        reward = -jnp.sum((actions - target(obs)) ** 2, -1)
+        ones = jnp.ones((1, n), bool)
+        adv, ret = gae(
+            reward[None], raw[None], jnp.zeros((1, n)), ones, ones, cfg.gamma, cfg.gae_lambda
+        )
+        batch = Batch(obs, obs, actions, logp, values, adv[0], ret[0])
+        return update(ts, batch, k_upd, net, cfg, augment=mirror)[0], None
+
+    ts, _ = jax.lax.scan(iteration, ts, jax.random.split(jax.random.PRNGKey(1), iters))
+    obs = jnp.abs(jax.random.normal(jax.random.PRNGKey(2), (512, 4))) * jnp.array([1, 1, 1, 0.0])
+    unseen = (obs + 0.1) * flip_o
+    mean, _ = act(ts, jax.random.PRNGKey(3), unseen, net, cfg, deterministic=True)
+    return float(jnp.mean(jnp.sum((mean - target(unseen)) ** 2, -1)))
+
+
+def test_symmetry_augmentation_teaches_the_mirror_half_it_never_visits():
+    without, with_mirror = _half_bandit(200, 0.0), _half_bandit(200, 1.0)
+    assert with_mirror < 0.05
+    assert without > 4 * with_mirror
+
+
 # ------------------------------------------------------------------------------------ config
 
 

@@ -47,6 +47,9 @@ class PPOConfig(Validated):
     """Critic predicts value targets normalized by running return statistics (MAPPO ValueNorm)."""
     obs_clip: float = bounded(10.0, 0.0, 1e6, lo_open=True)
     """Normalized observations are clipped to [−obs_clip, obs_clip]."""
+    symmetry_coef: float = bounded(0.0, 0.0, 10.0)
+    """Weight of the policy loss on each batch mirrored and turned by the arena's symmetries
+    (one random element per sample, `env.symmetry`); 0 turns it off."""
 
     def check(self) -> None:
         """Cross-field rule: the per-arena rollout splits evenly into minibatches."""

@@ -25,6 +25,7 @@ from flax import struct
 from jax import Array
 from jax.sharding import Mesh
 
+from agilepe.env import symmetry
 from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion
 from agilepe.env.roles import Role
 from agilepe.policies.networks import NetworkConfig
@@ -96,6 +97,13 @@ class RoleLearner:
         cfg, env = self.ppo, self.env
         total = total_iterations * cfg.epochs * cfg.minibatches
         return ppo.init_train_state(key, env.obs_dim, env.global_state_dim, 4, self.net, cfg, total)
+
+    def _symmetry(self, obs: Array, actions: Array, key: Array) -> tuple[Array, Array]:
+        """The batch's samples in the world of one random symmetry of the arena each."""
+        group = jnp.asarray(symmetry.elements(self.env.cfg))
+        g = group[jax.random.randint(key, (obs.shape[0],), 0, group.shape[0])]
+        cfg = self.env.cfg
+        return symmetry.transform_observation(obs, g, cfg), symmetry.transform_action(actions, g)
 
     def _mine(self, x: Array) -> Array:
         team = self.env.team(self.role)
@@ -184,7 +192,8 @@ class RoleLearner:
             advantages=flat(adv),
             returns=flat(ret),
         )
-        ts, losses = ppo.update(ts, batch, key, self.net, cfg, self.mesh, magnet)
+        augment = self._symmetry if cfg.symmetry_coef > 0 else None
+        ts, losses = ppo.update(ts, batch, key, self.net, cfg, self.mesh, magnet, augment)
         metrics = {**losses, **_episode_metrics(stats), "reward/total": jnp.mean(traj["reward"])}
         return ts, metrics
 

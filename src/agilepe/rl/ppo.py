@@ -21,6 +21,7 @@ already counts every batch once. Configs are static: jit with `static_argnames` 
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -236,6 +237,7 @@ def update(
     ppo_cfg: PPOConfig,
     mesh: Mesh | None = None,
     magnet: dict | None = None,
+    augment: Callable[[Array, Array, Array], tuple[Array, Array]] | None = None,
 ) -> tuple[TrainState, dict[str, Array]]:
     """One PPO update on a flat batch: epochs × minibatches shuffled SGD steps; (state, metrics).
 
@@ -243,6 +245,12 @@ def update(
     scalar) the loss adds coef · KL(π ‖ π_magnet) on the batch's observations: magnetic mirror
     descent (Sokota et al., 2023), which pulls self-play towards a regularized equilibrium
     near the magnet instead of letting the policy drift where the game's signal is weak.
+
+    With `augment` ((raw obs, actions, key) → the same samples in a transformed but equivalent
+    world, e.g. `env.symmetry`) and `symmetry_coef` > 0, the loss adds symmetry_coef times the
+    clipped surrogate on the transformed samples with the same advantages: what the policy
+    learns at one wall it learns at every wall. Their old log-probabilities are the rollout
+    policy's at the transformed samples, so each ratio starts at 1.
 
     With a `mesh` (data parallelism, `rl.devices`) each minibatch is split over its devices:
     each computes its share of the forward and backward pass, and the losses' means (so the
@@ -278,6 +286,11 @@ def update(
         "targets": targets,
         "mask": mask,
     }
+    if augment is not None and cfg.symmetry_coef > 0:
+        obs_aug, act_aug = augment(batch.obs, batch.actions, jax.random.fold_in(key, 1))
+        data["obs_aug"], data["actions_aug"] = _actor_in(ts, obs_aug, cfg), act_aug
+        mean0, log_std0 = actor_dist(ts.actor_params, data["obs_aug"], net_cfg)
+        data["logp_aug"] = gaussian_log_prob(act_aug, mean0, log_std0)
     if magnet is not None:  # the magnet is fixed: its outputs once per update, not per step
         data["magnet_mean"], data["magnet_log_std"] = policy_dist(magnet, batch.obs, net_cfg, cfg)
     tx = make_optimizer(cfg, ts.total_updates)
@@ -301,6 +314,13 @@ def update(
             "approx_kl": approx_kl,
             "clip_fraction": clip_fraction,
         }
+        if "obs_aug" in mb:
+            mean_g, log_std_g = actor_dist(params["actor"], mb["obs_aug"], net_cfg)
+            logp_g = gaussian_log_prob(mb["actions_aug"], mean_g, log_std_g)
+            aux["symmetry_loss"], _, _ = policy_loss(
+                logp_g, mb["logp_aug"], adv, cfg.clip, mb["mask"]
+            )
+            total = total + cfg.symmetry_coef * aux["symmetry_loss"]
         if magnet is not None:
             kl = gaussian_kl(mean, log_std, mb["magnet_mean"], mb["magnet_log_std"])
             aux["magnet_kl"] = masked_mean(kl, mb["mask"])

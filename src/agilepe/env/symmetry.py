@@ -1,0 +1,110 @@
+"""The arena's symmetries acting on observations and actions: mirror images and quarter turns.
+
+The game looks the same in a world reflected across the x–z plane (y → −y) or turned by a
+quarter turn about the vertical through the arena's centre, when the arena's floor is square
+(a rectangle keeps only the half turn and the two mirrors). Element g ∈ [0, 8) is "reflect if
+g is odd, then turn by (g // 2) quarter turns".
+
+On an observation every world-frame vector (own position, body axes and velocity; each
+opponent's relative position, velocity and axes; teammates; obstacles) has its (x, y) part
+reflected and turned; entries masked out (not visible, absent) keep their mask. On an action
+the thrust and the pitch rate are unchanged, and a reflection flips the roll and yaw rates:
+angular velocity is a pseudovector, so the mirror image of ω_B is −M ω_B with
+M = diag(1, −1, 1). A quarter turn leaves body-frame commands as they are.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from agilepe.env.config import EnvConfig
+from agilepe.env.observation import ATTITUDE, ENTRY, layout
+
+MIRRORED_RATES = (1, 3)
+"""Action components (roll and yaw rate) whose sign a reflection flips."""
+
+
+def elements(cfg: EnvConfig) -> np.ndarray:
+    """The group elements of `cfg`'s arena: all eight on a square floor, else the four of a
+    rectangle (identity, mirror, half turn, and the half turn of the mirror)."""
+    sx, sy, _ = cfg.arena
+    return np.arange(8) if sx == sy else np.array([0, 1, 4, 5])
+
+
+def _columns(cfg: EnvConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(x columns, their y columns, the flag column that says each pair is valid or −1,
+    command columns a reflection flips) of the observation."""
+    lay = layout(cfg)
+    xs: list[int] = []
+    flags: list[int] = []
+
+    def vectors(start: int, count: int, flag: int = -1) -> None:
+        xs.extend(start + 3 * i for i in range(count))
+        flags.extend([flag] * count)
+
+    vectors(lay["own_pos"].start, 1)
+    vectors(lay["own_attitude"].start, 2)
+    vectors(lay["own_vel"].start, 1)
+    for o in range(cfg.max_opponents):
+        hist, att = lay[f"opp{o}_history"].start, lay[f"opp{o}_attitude"].start
+        for h in range(cfg.history):
+            flag = hist + ENTRY * h + ENTRY - 1
+            vectors(hist + ENTRY * h, 2, flag)
+            vectors(att + ATTITUDE * h, 2, flag)
+    for k in range(cfg.max_opponents - 1):
+        start = lay[f"mate{k}"].start
+        vectors(start, 2, start + 6)
+    for k in range(cfg.observed_obstacles):
+        start = lay[f"obstacle{k}"].start
+        xs.append(start)
+        flags.append(start + 4)
+    cmd = lay["own_commands"].start
+    flips = [cmd + 4 * c + r for c in range(cfg.command_history) for r in MIRRORED_RATES]
+    x = np.asarray(xs, np.int32)
+    return x, x + 1, np.asarray(flags, np.int32), np.asarray(flips, np.int32)
+
+
+def _turn(x: Array, y: Array, g: Array) -> tuple[Array, Array]:
+    """(x, y) reflected (odd g) and then turned by g // 2 quarter turns, elementwise."""
+    y = jnp.where(g % 2 == 1, -y, y)
+    k = g // 2
+    turned_x = jnp.where(k == 0, x, jnp.where(k == 1, -y, jnp.where(k == 2, -x, y)))
+    turned_y = jnp.where(k == 0, y, jnp.where(k == 1, x, jnp.where(k == 2, -y, -x)))
+    return turned_x, turned_y
+
+
+def transform_observation(obs: Array, g: Array, cfg: EnvConfig) -> Array:
+    """Observations (n, obs_dim) as seen in the world transformed by elements g (n,)."""
+    xc, yc, flag, flips = _columns(cfg)
+    g = jnp.asarray(g)[:, None]
+    x, y = obs[:, xc], obs[:, yc]
+    tx, ty = _turn(x, y, g)
+    valid = jnp.where(flag >= 0, obs[:, np.maximum(flag, 0)] > 0.5, True)
+    out = obs.at[:, xc].set(jnp.where(valid, tx, x)).at[:, yc].set(jnp.where(valid, ty, y))
+    return out.at[:, flips].set(jnp.where(g % 2 == 1, -obs[:, flips], obs[:, flips]))
+
+
+def transform_action(action: Array, g: Array) -> Array:
+    """Normalized actions (n, 4) in the world transformed by elements g (n,)."""
+    flips = np.isin(np.arange(4), MIRRORED_RATES)
+    return action * jnp.where((jnp.asarray(g)[:, None] % 2 == 1) & flips, -1.0, 1.0)
+
+
+def transform_state_vectors(v: Array, g: Array) -> Array:
+    """World vectors (…, 3) transformed by one element g (a scalar): z is left as it is."""
+    x, y = _turn(v[..., 0], v[..., 1], jnp.asarray(g))
+    return jnp.stack([x, y, v[..., 2]], -1)
+
+
+def transform_quaternion(q: Array, g: Array) -> Array:
+    """Attitudes (…, 4) transformed by one element g: R → M R M for the mirror (M = diag(1,
+    −1, 1), so body x and z map like world vectors), then the quarter turns about z."""
+    w, x, y, z = (q[..., i] for i in range(4))
+    mirror = jnp.asarray(g) % 2 == 1
+    q = jnp.stack([w, jnp.where(mirror, -x, x), y, jnp.where(mirror, -z, z)], -1)
+    half = (jnp.asarray(g) // 2) * (jnp.pi / 4)
+    c, s = jnp.cos(half), jnp.sin(half)
+    w, x, y, z = (q[..., i] for i in range(4))
+    return jnp.stack([c * w - s * z, c * x - s * y, c * y + s * x, c * z + s * w], -1)

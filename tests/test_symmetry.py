@@ -1,0 +1,96 @@
+"""The arena's symmetries: transformed observations are the observations of the transformed
+world, and transformed actions fly the mirrored / turned trajectory."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from agilepe.env import PursuitEvasion
+from agilepe.env import symmetry as S
+from agilepe.env.config import EnvConfig
+
+
+def _world(state, g: int):
+    """The arena state as it is in the world transformed by g, built field by field (the
+    history and attitude windows reshaped into their entries, not by the module's columns)."""
+    d = state.drones
+    vec = lambda v: S.transform_state_vectors(v, jnp.int32(g))
+    hist = state.history.reshape(*state.history.shape[:2], -1, 7)
+    att = state.opp_attitude.reshape(*state.opp_attitude.shape[:2], -1, 6)
+    seen = hist[..., 6:7] > 0.5
+    hist = jnp.concatenate(
+        [
+            jnp.where(seen, vec(hist[..., 0:3]), hist[..., 0:3]),
+            jnp.where(seen, vec(hist[..., 3:6]), hist[..., 3:6]),
+            hist[..., 6:],
+        ],
+        -1,
+    )
+    att = jnp.concatenate(
+        [
+            jnp.where(seen, vec(att[..., 0:3]), att[..., 0:3]),
+            jnp.where(seen, vec(att[..., 3:6]), att[..., 3:6]),
+        ],
+        -1,
+    )
+    obst = state.obstacles
+    if obst.shape[0]:
+        xy = vec(jnp.concatenate([obst[:, :2], jnp.zeros_like(obst[:, :1])], -1))[:, :2]
+        obst = obst.at[:, :2].set(xy)
+    cmd = state.commands
+    flat = S.transform_action(cmd.reshape(-1, 4), jnp.full(cmd.size // 4, g))
+    return state.replace(
+        drones=d.replace(pos=vec(d.pos), vel=vec(d.vel), quat=S.transform_quaternion(d.quat, g)),
+        obstacles=obst,
+        commands=flat.reshape(cmd.shape),
+        history=hist.reshape(state.history.shape),
+        opp_attitude=att.reshape(state.opp_attitude.shape),
+    )
+
+
+@pytest.mark.parametrize(
+    "teams, obstacles", [((1, 1), 2), ((2, 1), 0)], ids=["1v1-obstacles", "2v1"]
+)
+def test_every_element_maps_observations_of_a_flown_episode(teams, obstacles):
+    cfg = EnvConfig(num_pursuers=teams[0], num_evaders=teams[1], num_obstacles=obstacles)
+    env = PursuitEvasion(cfg)
+    params = env.default_params().replace(randomization=jnp.float32(0.0))
+    _, state = env.reset(jax.random.PRNGKey(4), params)
+    rng = np.random.default_rng(0)
+    actions = jnp.asarray(rng.uniform(-0.3, 0.3, (25, env.num_agents, 4)), jnp.float32)
+    advance = jax.jit(env.advance)
+    # Fly the episode once, then each transformed world with the transformed actions.
+    original = [env.observe(state)]
+    s = state
+    for a in actions:
+        s = advance(s, a)[0]
+        original.append(env.observe(s))
+    seen = [np.asarray(o[:, env.obs_layout["opp0_history"]][:, 6]) for o in original]
+    assert np.concatenate(seen).max() > 0.5 and np.concatenate(seen).min() < 0.5
+    for g in S.elements(cfg):
+        s = _world(state, int(g))
+        for t, a in enumerate(actions):
+            obs = env.observe(s)
+            want = S.transform_observation(original[t], jnp.full(env.num_agents, g), cfg)
+            np.testing.assert_allclose(obs, want, atol=2e-4, err_msg=f"g={g}, step {t}")
+            s = advance(s, S.transform_action(a, jnp.full(env.num_agents, g)))[0]
+
+
+def test_a_reflection_is_an_involution_and_turns_compose():
+    cfg = EnvConfig()
+    env = PursuitEvasion(cfg)
+    obs = jax.random.normal(jax.random.PRNGKey(0), (16, env.obs_dim))
+    obs = obs.at[:, env.obs_layout["opp0_history"]].set(1.0)  # every entry visible
+    one = lambda x, g: S.transform_observation(x, jnp.full(16, g), cfg)
+    np.testing.assert_array_equal(one(one(obs, 1), 1), obs)
+    np.testing.assert_allclose(one(one(obs, 2), 2), one(obs, 4))
+    np.testing.assert_allclose(one(one(one(one(obs, 2), 2), 2), 2), obs)
+    assert not np.allclose(one(obs, 3), obs)
+
+
+def test_a_rectangle_keeps_only_its_four_symmetries():
+    assert list(S.elements(EnvConfig(arena=(8.0, 6.0, 3.0)))) == [0, 1, 4, 5]
+    assert len(S.elements(EnvConfig())) == 8
