@@ -54,9 +54,7 @@ def test_layout_is_contiguous_and_names_own_state(env):
     assert sl[0].start == 0 and all(a.stop == b.start for a, b in zip(sl, sl[1:]))
     assert sl[-1].stop == env.obs_dim == obs.shape[1]
     np.testing.assert_array_equal(obs[:, env.obs_layout["own_pos"]], state.drones.pos)
-    rot = np.asarray(Q.to_matrix(state.drones.quat))
-    own = np.asarray(obs[:, env.obs_layout["own_attitude"]])
-    np.testing.assert_allclose(own, np.concatenate([rot[..., 0], rot[..., 2]], -1), atol=1e-6)
+    np.testing.assert_array_equal(obs[:, env.obs_layout["own_quat"]], state.drones.quat)
     assert env.describe_observation()[0] == ("own_pos", 0, 3)
 
 
@@ -66,7 +64,7 @@ def test_layout_names_the_opponent_attitude_window(env):
     assert lay["opp0_attitude"].start == lay["opp0_history"].stop
     assert lay["opp0_attitude"].stop - lay["opp0_attitude"].start == O.ATTITUDE * cfg.history
     # 10 own state + 4·3 commands + (7 + 6)·5 window + 2 + 5·2 obstacles.
-    assert env.obs_dim == 101
+    assert env.obs_dim == 99
 
 
 def test_opponent_attitude_is_seen_or_masked_exactly():

@@ -110,9 +110,7 @@ def view_from_observation(env: PursuitEvasion, obs: Array) -> View:
     """The limited view: one agent's observation row (obs_dim,) parsed by the layout."""
     lay = env.obs_layout
     cfg = env.cfg
-    pos, vel = obs[lay["own_pos"]], obs[lay["own_vel"]]
-    own_axes = obs[lay["own_attitude"]]
-    quat = Q.from_axes(own_axes[:3], own_axes[3:])
+    pos, quat, vel = obs[lay["own_pos"]], obs[lay["own_quat"]], obs[lay["own_vel"]]
     rows = []
     for o in range(cfg.max_opponents):
         newest = obs[lay[f"opp{o}_history"]][:ENTRY]

@@ -2,8 +2,7 @@
 
 Per agent, in this order (the layout below names a slice for every part):
 
-  own_pos (3), own_attitude (6), own_vel (3)      world frame; attitude as the body axes
-                                                   [x_B (3), z_B (3)]: camera and thrust axis
+  own_pos (3), own_quat (4), own_vel (3)          world frame, quaternion (w, x, y, z)
   own_commands (4·C)                               last C normalized CTBR actions, newest first
   for each opponent slot o (max(N, M) slots):
     opp{o}_history (7·H)                           last H steps, newest first, each
@@ -23,11 +22,8 @@ Per agent, in this order (the layout below names a slice for every part):
 Relative quantities are world-frame `other − self`, and the opponent's body axes are in the same
 world-aligned frame, so the policy compares the opponent's camera axis with the line of sight
 directly (−rel pos · x_B / |rel pos| is the cosine of its view angle on the observer). Two columns
-of the rotation matrix are a continuous attitude code, for the agent itself as for its
-opponents: a quaternion is not (q and −q are one attitude, and the integrated quaternion of a
-drone that has turned past 180° sits in the half w < 0 that training rarely visits), and the
-thrust direction z_B, which says where the drone accelerates, is a quadratic function of it.
-The third column is the cross product of the two. The attitude entry of step k shares the
+of the rotation matrix are a continuous attitude code (a quaternion is not: q and −q are one
+attitude) and the third column is their cross product. The attitude entry of step k shares the
 visible flag of history entry k. Opponent slot o holds evader o for a pursuer and pursuer o for
 an evader. A deployment runtime builds the same vector with the same layout.
 """
@@ -73,7 +69,7 @@ def layout(cfg: EnvConfig) -> dict[str, slice]:
     """Named slices of the observation vector, in order."""
     parts: list[tuple[str, int]] = [
         ("own_pos", 3),
-        ("own_attitude", ATTITUDE),
+        ("own_quat", 4),
         ("own_vel", 3),
         ("own_commands", 4 * cfg.command_history),
     ]

@@ -293,7 +293,7 @@ class PursuitEvasion:
         state, and what a deployment runtime passes in from its estimates."""
         cfg, t = self.cfg, self._tables
         a = self.num_agents
-        parts = [pos, observation.body_axes(quat), vel, commands.reshape(a, -1)]
+        parts = [pos, quat, vel, commands.reshape(a, -1)]
         present = t["opp_ok"].astype(jnp.float32)
         for o in range(cfg.max_opponents):
             parts += [
