@@ -339,8 +339,8 @@ def test_a_run_checkpoint_can_be_named(finished, capsys):
 
 
 def test_a_checkpoint_of_another_observation_layout_is_refused_by_name(finished, tmp_path):
-    # A policy trained before the layout changed (own attitude as a quaternion: 2 fewer
-    # numbers) must get an error that says so, not a broadcasting failure inside JAX.
+    # A policy trained under another observation layout (here 2 numbers shorter) must get an
+    # error that says so, not a broadcasting failure inside JAX.
     tree, meta = C.load(finished)
     stats = tree["pursuer"]["train"]["obs_stats"]
     for k in ("mean", "var"):

@@ -85,9 +85,16 @@ def test_a_reflection_is_an_involution_and_turns_compose():
     obs = jax.random.normal(jax.random.PRNGKey(0), (16, env.obs_dim))
     obs = obs.at[:, env.obs_layout["opp0_history"]].set(1.0)  # every entry visible
     one = lambda x, g: S.transform_observation(x, jnp.full(16, g), cfg)
+    q = env.obs_layout["own_quat"]
+
+    def same(a, b):  # q and −q are one attitude: four quarter turns give −q
+        sign = lambda x: jnp.where(x[:, q.start : q.start + 1] < 0, -1.0, 1.0)
+        a, b = a.at[:, q].multiply(sign(a)), b.at[:, q].multiply(sign(b))
+        np.testing.assert_allclose(a, b, atol=1e-6)
+
     np.testing.assert_array_equal(one(one(obs, 1), 1), obs)
-    np.testing.assert_allclose(one(one(obs, 2), 2), one(obs, 4))
-    np.testing.assert_allclose(one(one(one(one(obs, 2), 2), 2), 2), obs)
+    same(one(one(obs, 2), 2), one(obs, 4))
+    same(one(one(one(one(obs, 2), 2), 2), 2), obs)
     assert not np.allclose(one(obs, 3), obs)
 
 

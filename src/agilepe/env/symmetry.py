@@ -5,9 +5,10 @@ quarter turn about the vertical through the arena's centre, when the arena's flo
 (a rectangle keeps only the half turn and the two mirrors). Element g ∈ [0, 8) is "reflect if
 g is odd, then turn by (g // 2) quarter turns".
 
-On an observation every world-frame vector (own position, body axes and velocity; each
-opponent's relative position, velocity and axes; teammates; obstacles) has its (x, y) part
-reflected and turned; entries masked out (not visible, absent) keep their mask. On an action
+On an observation every world-frame vector (own position and velocity; each opponent's
+relative position, velocity and body axes; teammates; obstacles) has its (x, y) part
+reflected and turned, and the own attitude quaternion is mapped as the attitude it codes;
+entries masked out (not visible, absent) keep their mask. On an action
 the thrust and the pitch rate are unchanged, and a reflection flips the roll and yaw rates:
 angular velocity is a pseudovector, so the mirror image of ω_B is −M ω_B with
 M = diag(1, −1, 1). A quarter turn leaves body-frame commands as they are.
@@ -45,7 +46,8 @@ def _columns(cfg: EnvConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nda
         flags.extend([flag] * count)
 
     vectors(lay["own_pos"].start, 1)
-    vectors(lay["own_attitude"].start, 2)
+    if "own_attitude" in lay:
+        vectors(lay["own_attitude"].start, 2)
     vectors(lay["own_vel"].start, 1)
     for o in range(cfg.max_opponents):
         hist, att = lay[f"opp{o}_history"].start, lay[f"opp{o}_attitude"].start
@@ -83,6 +85,9 @@ def transform_observation(obs: Array, g: Array, cfg: EnvConfig) -> Array:
     tx, ty = _turn(x, y, g)
     valid = jnp.where(flag >= 0, obs[:, np.maximum(flag, 0)] > 0.5, True)
     out = obs.at[:, xc].set(jnp.where(valid, tx, x)).at[:, yc].set(jnp.where(valid, ty, y))
+    own_quat = layout(cfg).get("own_quat")
+    if own_quat is not None:
+        out = out.at[:, own_quat].set(transform_quaternion(obs[:, own_quat], g[:, 0]))
     return out.at[:, flips].set(jnp.where(g % 2 == 1, -obs[:, flips], obs[:, flips]))
 
 
