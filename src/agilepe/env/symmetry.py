@@ -113,3 +113,15 @@ def transform_quaternion(q: Array, g: Array) -> Array:
     c, s = jnp.cos(half), jnp.sin(half)
     w, x, y, z = (q[..., i] for i in range(4))
     return jnp.stack([c * w - s * z, c * x - s * y, c * y + s * x, c * z + s * w], -1)
+
+
+def keep_hemisphere(transformed: Array, original: Array, cfg: EnvConfig) -> Array:
+    """Transformed observations (n, obs_dim) whose own quaternion has the sign of the
+    original's w: the same attitude, but where the rollouts put it. A turned quaternion
+    otherwise lands in the w < 0 half about as often as not, which the policy meets in under
+    0.1 % of its own steps (a drone that has turned past 180°)."""
+    q = layout(cfg).get("own_quat")
+    if q is None:
+        return transformed
+    flip = (transformed[:, q.start] < 0) != (original[:, q.start] < 0)
+    return transformed.at[:, q].set(jnp.where(flip[:, None], -transformed[:, q], transformed[:, q]))

@@ -103,7 +103,8 @@ class RoleLearner:
         group = jnp.asarray(symmetry.elements(self.env.cfg))
         g = group[jax.random.randint(key, (obs.shape[0],), 0, group.shape[0])]
         cfg = self.env.cfg
-        return symmetry.transform_observation(obs, g, cfg), symmetry.transform_action(actions, g)
+        turned = symmetry.transform_observation(obs, g, cfg)
+        return symmetry.keep_hemisphere(turned, obs, cfg), symmetry.transform_action(actions, g)
 
     def _mine(self, x: Array) -> Array:
         team = self.env.team(self.role)
