@@ -61,22 +61,23 @@ def test_every_element_maps_observations_of_a_flown_episode(teams, obstacles):
     _, state = env.reset(jax.random.PRNGKey(4), params)
     rng = np.random.default_rng(0)
     actions = jnp.asarray(rng.uniform(-0.3, 0.3, (25, env.num_agents, 4)), jnp.float32)
-    advance = jax.jit(env.advance)
+    advance, observe = jax.jit(env.advance), jax.jit(env.observe)
     # Fly the episode once, then each transformed world with the transformed actions.
-    original = [env.observe(state)]
+    original = [observe(state)]
     s = state
     for a in actions:
         s = advance(s, a)[0]
-        original.append(env.observe(s))
+        original.append(observe(s))
     seen = [np.asarray(o[:, env.obs_layout["opp0_history"]][:, 6]) for o in original]
     assert np.concatenate(seen).max() > 0.5 and np.concatenate(seen).min() < 0.5
+    transform = jax.jit(lambda o, g: S.transform_observation(o, g, cfg))
     for g in S.elements(cfg):
         s = _world(state, int(g))
+        gs = jnp.full(env.num_agents, g)
         for t, a in enumerate(actions):
-            obs = env.observe(s)
-            want = S.transform_observation(original[t], jnp.full(env.num_agents, g), cfg)
-            np.testing.assert_allclose(obs, want, atol=2e-4, err_msg=f"g={g}, step {t}")
-            s = advance(s, S.transform_action(a, jnp.full(env.num_agents, g)))[0]
+            want = transform(original[t], gs)
+            np.testing.assert_allclose(observe(s), want, atol=2e-4, err_msg=f"g={g}, step {t}")
+            s = advance(s, S.transform_action(a, gs))[0]
 
 
 def test_a_reflection_is_an_involution_and_turns_compose():
