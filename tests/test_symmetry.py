@@ -102,3 +102,19 @@ def test_a_reflection_is_an_involution_and_turns_compose():
 def test_a_rectangle_keeps_only_its_four_symmetries():
     assert list(S.elements(EnvConfig(arena=(8.0, 6.0, 3.0)))) == [0, 1, 4, 5]
     assert len(S.elements(EnvConfig())) == 8
+
+
+@pytest.mark.parametrize("group, turns", [("all", True), ("mirror", False)])
+def test_the_learner_draws_from_the_configured_group(group, turns):
+    from agilepe.policies.networks import NetworkConfig
+    from agilepe.rl.config import PPOConfig
+    from agilepe.rl.learner import RoleLearner
+
+    env = PursuitEvasion(EnvConfig())
+    ppo = PPOConfig(symmetry_coef=1.0, symmetry_group=group)
+    learner = RoleLearner(env, "pursuer", NetworkConfig(), ppo)
+    obs = jax.random.normal(jax.random.PRNGKey(0), (512, env.obs_dim))
+    out, _ = learner._symmetry(obs, jnp.zeros((512, 4)), jax.random.PRNGKey(1))
+    x = env.obs_layout["own_pos"].start
+    moved_x = ~np.isclose(np.asarray(out[:, x]), np.asarray(obs[:, x]))
+    assert moved_x.any() == turns  # only a turn (or the x mirror) moves own x

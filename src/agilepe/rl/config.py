@@ -50,6 +50,8 @@ class PPOConfig(Validated):
     symmetry_coef: float = bounded(0.0, 0.0, 10.0)
     """Weight of the policy loss on each batch mirrored and turned by the arena's symmetries
     (one random element per sample, `env.symmetry`); 0 turns it off."""
+    symmetry_group: str = choice("all", "all", "mirror")
+    """Which symmetries `symmetry_coef` uses: all of the floor's, or only the mirror y → −y."""
 
     def check(self) -> None:
         """Cross-field rule: the per-arena rollout splits evenly into minibatches."""
