@@ -22,14 +22,18 @@ from jax import Array
 
 from agilepe.env.config import EnvConfig
 from agilepe.env.observation import ATTITUDE, ENTRY, layout
+from agilepe.sim import quaternion as Q
 
 MIRRORED_RATES = (1, 3)
 """Action components (roll and yaw rate) whose sign a reflection flips."""
 
 
-def elements(cfg: EnvConfig) -> np.ndarray:
-    """The group elements of `cfg`'s arena: all eight on a square floor, else the four of a
-    rectangle (identity, mirror, half turn, and the half turn of the mirror)."""
+def elements(cfg: EnvConfig, group: str = "all") -> np.ndarray:
+    """The elements of `group` in `cfg`'s arena. "all": eight on a square floor, else the four
+    of a rectangle (identity, mirror, half turn, and the half turn of the mirror); "mirror":
+    the identity and the mirror y → −y."""
+    if group == "mirror":
+        return np.array([0, 1])
     sx, sy, _ = cfg.arena
     return np.arange(8) if sx == sy else np.array([0, 1, 4, 5])
 
@@ -106,13 +110,11 @@ def transform_state_vectors(v: Array, g: Array) -> Array:
 def transform_quaternion(q: Array, g: Array) -> Array:
     """Attitudes (…, 4) transformed by one element g: R → M R M for the mirror (M = diag(1,
     −1, 1), so body x and z map like world vectors), then the quarter turns about z."""
-    w, x, y, z = (q[..., i] for i in range(4))
-    mirror = jnp.asarray(g) % 2 == 1
-    q = jnp.stack([w, jnp.where(mirror, -x, x), y, jnp.where(mirror, -z, z)], -1)
-    half = (jnp.asarray(g) // 2) * (jnp.pi / 4)
-    c, s = jnp.cos(half), jnp.sin(half)
-    w, x, y, z = (q[..., i] for i in range(4))
-    return jnp.stack([c * w - s * z, c * x - s * y, c * y + s * x, c * z + s * w], -1)
+    g = jnp.asarray(g)
+    q = q * jnp.where((g % 2 == 1)[..., None], jnp.array([1.0, -1.0, 1.0, -1.0]), 1.0)
+    half = (g // 2) * (jnp.pi / 4)
+    turn = jnp.stack([jnp.cos(half), 0 * half, 0 * half, jnp.sin(half)], -1)
+    return Q.multiply(turn, q)
 
 
 def keep_hemisphere(transformed: Array, original: Array, cfg: EnvConfig) -> Array:

@@ -61,10 +61,11 @@ def params_from_state(
     """Policy params from a checkpoint's raw state dicts (as `checkpoint.load` returns them),
     checked against the observation length of `env_cfg` when given."""
     stats = N.RunningStats(**{k: jnp.asarray(v) for k, v in obs_stats.items()})
-    if env_cfg is not None and stats.mean.shape[-1] != obs_dim(env_cfg):
+    trained, built = stats.mean.shape[-1], None if env_cfg is None else obs_dim(env_cfg)
+    if built is not None and trained != built:
         raise ConfigError(
-            f"{source} was trained on observations of {stats.mean.shape[-1]} numbers; this "
-            f"version builds {obs_dim(env_cfg)} for its environment (the observation layout "
+            f"{source} was trained on observations of {trained} numbers; this "
+            f"version builds {built} for its environment (the observation layout "
             "changed, see env/observation.py): train it again with this version"
         )
     return {"actor": jax.tree.map(jnp.asarray, actor), "obs_stats": stats}

@@ -100,10 +100,9 @@ class RoleLearner:
 
     def _symmetry(self, obs: Array, actions: Array, key: Array) -> tuple[Array, Array]:
         """The batch's samples in the world of one random symmetry of the arena each."""
-        everything = self.ppo.symmetry_group == "all"
-        group = jnp.asarray(symmetry.elements(self.env.cfg) if everything else np.array([0, 1]))
-        g = group[jax.random.randint(key, (obs.shape[0],), 0, group.shape[0])]
         cfg = self.env.cfg
+        group = jnp.asarray(symmetry.elements(cfg, self.ppo.symmetry_group))
+        g = group[jax.random.randint(key, (obs.shape[0],), 0, group.shape[0])]
         turned = symmetry.transform_observation(obs, g, cfg)
         return symmetry.keep_hemisphere(turned, obs, cfg), symmetry.transform_action(actions, g)
 
