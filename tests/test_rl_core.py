@@ -447,6 +447,38 @@ def test_symmetry_augmentation_teaches_the_mirror_half_it_never_visits():
     assert without > 4 * with_mirror
 
 
+@pytest.mark.parametrize("ratio", ["behavior", "current"])
+def test_the_symmetry_surrogate_weighs_by_the_density_the_action_came_from(ratio):
+    """The transformed action g·a was drawn from the image of the rollout policy at s, so
+    `behavior` divides by π_old(a | s); `current` by π_old(g·a | g·s), a ratio of 1 here."""
+    net = NetworkConfig(actor_hidden=(8,), critic_hidden=(8,))
+    cfg = PPOConfig(
+        num_envs=64, num_steps=1, epochs=1, minibatches=1, symmetry_coef=1.0, symmetry_ratio=ratio
+    )
+    ts = init_train_state(jax.random.PRNGKey(0), 4, 4, 2, net, cfg, 1)
+    # A policy that prefers a₀ > 0 everywhere is not mirror-symmetric, so the two differ.
+    actor = dict(
+        ts.actor_params, Dense_0={**ts.actor_params["Dense_0"], "bias": jnp.array([0.8, 0.0])}
+    )
+    ts = ts.replace(actor_params=actor)
+    flip_o, flip_a = jnp.array([-1.0, 1, 1, 1]), jnp.array([-1.0, 1])
+    mirror = lambda obs, a, key: (obs * flip_o, a * flip_a)
+    k_obs, k_act, k_adv = jax.random.split(jax.random.PRNGKey(1), 3)
+    obs = jax.random.normal(k_obs, (64, 4))
+    actions, logp = act(ts, k_act, obs, net, cfg)
+    adv = jax.random.normal(k_adv, (64,))
+    batch = Batch(obs, obs, actions, logp, jnp.zeros(64), adv, jnp.zeros(64))
+    _, metrics = update(ts, batch, jax.random.PRNGKey(2), net, cfg, augment=mirror)
+    mean, log_std = actor_dist(ts.actor_params, obs * flip_o, net)  # fresh stats: identity
+    logp_g = gaussian_log_prob(actions * flip_a, mean, log_std)
+    expected = policy_loss(
+        logp_g, logp if ratio == "behavior" else logp_g, standardize(adv), cfg.clip
+    )
+    np.testing.assert_allclose(metrics["symmetry_loss"], expected[0], rtol=1e-4, atol=1e-6)
+    if ratio == "behavior":
+        assert abs(float(expected[0])) > 0.05  # the ratios are far from 1: the case is telling
+
+
 # ------------------------------------------------------------------------------------ config
 
 

@@ -52,6 +52,10 @@ class PPOConfig(Validated):
     (one random element per sample, `env.symmetry`); 0 turns it off."""
     symmetry_group: str = choice("all", "all", "mirror")
     """Which symmetries `symmetry_coef` uses: all of the floor's, or only the mirror y → −y."""
+    symmetry_ratio: str = choice("behavior", "behavior", "current")
+    """The transformed samples' old log-probability: the rollout's at the original sample
+    (`behavior`, the density the transformed action was drawn from) or the rollout policy's
+    at the transformed sample (`current`, every ratio starts at 1)."""
 
     def check(self) -> None:
         """Cross-field rule: the per-arena rollout splits evenly into minibatches."""

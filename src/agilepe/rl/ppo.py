@@ -249,8 +249,11 @@ def update(
     With `augment` ((raw obs, actions, key) → the same samples in a transformed but equivalent
     world, e.g. `env.symmetry`) and `symmetry_coef` > 0, the loss adds symmetry_coef times the
     clipped surrogate on the transformed samples with the same advantages: what the policy
-    learns at one wall it learns at every wall. Their old log-probabilities are the rollout
-    policy's at the transformed samples, so each ratio starts at 1.
+    learns at one wall it learns at every wall. A transformed action was drawn from the image
+    of the rollout policy at the original observation, so by default (`symmetry_ratio`
+    "behavior") its old log-probability is the original sample's (the transformations keep
+    volume); "current" takes the rollout policy's at the transformed sample instead, which
+    is not the density the action came from unless the policy is already symmetric.
 
     With a `mesh` (data parallelism, `rl.devices`) each minibatch is split over its devices:
     each computes its share of the forward and backward pass, and the losses' means (so the
@@ -289,8 +292,11 @@ def update(
     if augment is not None and cfg.symmetry_coef > 0:
         obs_aug, act_aug = augment(batch.obs, batch.actions, jax.random.fold_in(key, 1))
         data["obs_aug"], data["actions_aug"] = _actor_in(ts, obs_aug, cfg), act_aug
-        mean0, log_std0 = actor_dist(ts.actor_params, data["obs_aug"], net_cfg)
-        data["logp_aug"] = gaussian_log_prob(act_aug, mean0, log_std0)
+        if cfg.symmetry_ratio == "behavior":
+            data["logp_aug"] = batch.logp
+        else:
+            mean0, log_std0 = actor_dist(ts.actor_params, data["obs_aug"], net_cfg)
+            data["logp_aug"] = gaussian_log_prob(act_aug, mean0, log_std0)
     if magnet is not None:  # the magnet is fixed: its outputs once per update, not per step
         data["magnet_mean"], data["magnet_log_std"] = policy_dist(magnet, batch.obs, net_cfg, cfg)
     tx = make_optimizer(cfg, ts.total_updates)
