@@ -1,6 +1,7 @@
 """End-to-end training throughput (rollout + GAE + update) and its fraction of matmul peak.
 
     python benchmarks/train_throughput.py [--presets quick paper] [--iterations 10] [--json]
+    python benchmarks/train_throughput.py --presets quick --set ppo.symmetry_coef=1.0
 
 For each preset it times whole jitted iterations (after compilation) of a pursuer against
 scripted:flee and reports frames/s. It counts the multiply-adds of every network pass in an
@@ -60,9 +61,9 @@ def iteration_flops(env, cfg) -> float:
     return float(rollout + update)
 
 
-def measure(preset: str, iterations: int, peak: float) -> dict:
+def measure(preset: str, iterations: int, peak: float, sets: list[str] | None = None) -> dict:
     """Frames/s and matmul fraction of `iterations` timed iterations of a preset."""
-    cfg = load_config(preset)
+    cfg = load_config(preset, sets=sets)
     env = PursuitEvasion(cfg.env)
     trainer = Trainer(env, "pursuer", resolve("scripted:flee"), cfg.net, cfg.ppo, 1000)
     carry = trainer.init(jax.random.PRNGKey(0))
@@ -97,14 +98,18 @@ def main() -> None:
     p.add_argument("--presets", nargs="+", default=["quick", "paper"])
     p.add_argument("--iterations", type=int, default=10, help="timed iterations per preset")
     p.add_argument("--json", action="store_true", help="print JSON")
+    p.add_argument(
+        "--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides, each preset"
+    )
     args = p.parse_args()
     peak = matmul_peak()
-    rows = [measure(name, args.iterations, peak["flops"]) for name in args.presets]
+    rows = [measure(name, args.iterations, peak["flops"], args.set) for name in args.presets]
     out = {
         "device": str(jax.devices()[0]),
         "matmul_peak_gflops": peak["flops"] / 1e9,
         "peak_at_n": peak["n"],
         "presets": rows,
+        "overrides": args.set,
     }
     if args.json:
         print(json.dumps(out))
