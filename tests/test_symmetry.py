@@ -11,6 +11,9 @@ import pytest
 from agilepe.env import PursuitEvasion
 from agilepe.env import symmetry as S
 from agilepe.env.config import EnvConfig
+from agilepe.policies.networks import NetworkConfig
+from agilepe.rl.config import PPOConfig
+from agilepe.rl.learner import RoleLearner
 
 
 def _world(state, g: int):
@@ -106,10 +109,6 @@ def test_a_rectangle_keeps_only_its_four_symmetries():
 
 @pytest.mark.parametrize("group, turns", [("all", True), ("mirror", False)])
 def test_the_learner_draws_from_the_configured_group(group, turns):
-    from agilepe.policies.networks import NetworkConfig
-    from agilepe.rl.config import PPOConfig
-    from agilepe.rl.learner import RoleLearner
-
     env = PursuitEvasion(EnvConfig())
     ppo = PPOConfig(symmetry_coef=1.0, symmetry_group=group)
     learner = RoleLearner(env, "pursuer", NetworkConfig(), ppo)

@@ -113,7 +113,8 @@ def transform_quaternion(q: Array, g: Array) -> Array:
     g = jnp.asarray(g)
     q = q * jnp.where((g % 2 == 1)[..., None], jnp.array([1.0, -1.0, 1.0, -1.0]), 1.0)
     half = (g // 2) * (jnp.pi / 4)
-    turn = jnp.stack([jnp.cos(half), 0 * half, 0 * half, jnp.sin(half)], -1)
+    zero = jnp.zeros_like(half)
+    turn = jnp.stack([jnp.cos(half), zero, zero, jnp.sin(half)], -1)
     return Q.multiply(turn, q)
 
 

@@ -61,8 +61,8 @@ def params_from_state(
     """Policy params from a checkpoint's raw state dicts (as `checkpoint.load` returns them),
     checked against the observation length of `env_cfg` when given."""
     stats = N.RunningStats(**{k: jnp.asarray(v) for k, v in obs_stats.items()})
-    trained, built = stats.mean.shape[-1], None if env_cfg is None else obs_dim(env_cfg)
-    if built is not None and trained != built:
+    trained = stats.mean.shape[-1]
+    if env_cfg is not None and trained != (built := obs_dim(env_cfg)):
         raise ConfigError(
             f"{source} was trained on observations of {trained} numbers; this "
             f"version builds {built} for its environment (the observation layout "

@@ -292,9 +292,7 @@ def update(
     if augment is not None and cfg.symmetry_coef > 0:
         obs_aug, act_aug = augment(batch.obs, batch.actions, jax.random.fold_in(key, 1))
         data["obs_aug"], data["actions_aug"] = _actor_in(ts, obs_aug, cfg), act_aug
-        if cfg.symmetry_ratio == "behavior":
-            data["logp_aug"] = batch.logp
-        else:
+        if cfg.symmetry_ratio == "current":  # "behavior" divides by the batch's own logp
             mean0, log_std0 = actor_dist(ts.actor_params, data["obs_aug"], net_cfg)
             data["logp_aug"] = gaussian_log_prob(act_aug, mean0, log_std0)
     if magnet is not None:  # the magnet is fixed: its outputs once per update, not per step
@@ -324,7 +322,7 @@ def update(
             mean_g, log_std_g = actor_dist(params["actor"], mb["obs_aug"], net_cfg)
             logp_g = gaussian_log_prob(mb["actions_aug"], mean_g, log_std_g)
             aux["symmetry_loss"], _, _ = policy_loss(
-                logp_g, mb["logp_aug"], adv, cfg.clip, mb["mask"]
+                logp_g, mb.get("logp_aug", mb["logp"]), adv, cfg.clip, mb["mask"]
             )
             total = total + cfg.symmetry_coef * aux["symmetry_loss"]
         if magnet is not None:
