@@ -447,13 +447,22 @@ def test_symmetry_augmentation_teaches_the_mirror_half_it_never_visits():
     assert without > 4 * with_mirror
 
 
-@pytest.mark.parametrize("ratio", ["behavior", "current"])
-def test_the_symmetry_surrogate_weighs_by_the_density_the_action_came_from(ratio):
+@pytest.mark.parametrize(
+    ("ratio", "fraction"), [("behavior", 1.0), ("current", 1.0), ("behavior", 0.25)]
+)
+def test_the_symmetry_surrogate_weighs_by_the_density_the_action_came_from(ratio, fraction):
     """The transformed action g·a was drawn from the image of the rollout policy at s, so
-    `behavior` divides by π_old(a | s); `current` by π_old(g·a | g·s), a ratio of 1 here."""
+    `behavior` divides by π_old(a | s); `current` by π_old(g·a | g·s), a ratio of 1 here. A
+    `symmetry_fraction` below 1 takes the surrogate over the shuffled minibatch's first share."""
     net = NetworkConfig(actor_hidden=(8,), critic_hidden=(8,))
     cfg = PPOConfig(
-        num_envs=64, num_steps=1, epochs=1, minibatches=1, symmetry_coef=1.0, symmetry_ratio=ratio
+        num_envs=64,
+        num_steps=1,
+        epochs=1,
+        minibatches=1,
+        symmetry_coef=1.0,
+        symmetry_ratio=ratio,
+        symmetry_fraction=fraction,
     )
     ts = init_train_state(jax.random.PRNGKey(0), 4, 4, 2, net, cfg, 1)
     # A policy that prefers a₀ > 0 everywhere is not mirror-symmetric, so the two differ.
@@ -468,11 +477,18 @@ def test_the_symmetry_surrogate_weighs_by_the_density_the_action_came_from(ratio
     actions, logp = act(ts, k_act, obs, net, cfg)
     adv = jax.random.normal(k_adv, (64,))
     batch = Batch(obs, obs, actions, logp, jnp.zeros(64), adv, jnp.zeros(64))
-    _, metrics = update(ts, batch, jax.random.PRNGKey(2), net, cfg, augment=mirror)
+    key = jax.random.PRNGKey(2)
+    _, metrics = update(ts, batch, key, net, cfg, augment=mirror)
     mean, log_std = actor_dist(ts.actor_params, obs * flip_o, net)  # fresh stats: identity
     logp_g = gaussian_log_prob(actions * flip_a, mean, log_std)
+    # The one epoch's shuffle, as `update` draws it; the advantages are standardized over the
+    # whole minibatch before the share is taken.
+    first = jax.random.permutation(jax.random.split(key, 1)[0], 64)[: round(64 * fraction)]
     expected = policy_loss(
-        logp_g, logp if ratio == "behavior" else logp_g, standardize(adv), cfg.clip
+        logp_g[first],
+        (logp if ratio == "behavior" else logp_g)[first],
+        standardize(adv)[first],
+        cfg.clip,
     )
     np.testing.assert_allclose(metrics["symmetry_loss"], expected[0], rtol=1e-4, atol=1e-6)
     if ratio == "behavior":

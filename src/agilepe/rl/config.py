@@ -56,6 +56,9 @@ class PPOConfig(Validated):
     """The transformed samples' old log-probability: the rollout's at the original sample
     (`behavior`, the density the transformed action was drawn from) or the rollout policy's
     at the transformed sample (`current`, every ratio starts at 1)."""
+    symmetry_fraction: float = bounded(1.0, 0.0, 1.0, lo_open=True)
+    """Share of each minibatch whose transformed copy enters the symmetry loss (its cost scales
+    with it; the samples are the minibatch's first, which the shuffle makes random)."""
 
     def check(self) -> None:
         """Cross-field rule: the per-arena rollout splits evenly into minibatches."""

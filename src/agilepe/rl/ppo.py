@@ -253,7 +253,8 @@ def update(
     of the rollout policy at the original observation, so by default (`symmetry_ratio`
     "behavior") its old log-probability is the original sample's (the transformations keep
     volume); "current" takes the rollout policy's at the transformed sample instead, which
-    is not the density the action came from unless the policy is already symmetric.
+    is not the density the action came from unless the policy is already symmetric. Only the
+    first `symmetry_fraction` of each (shuffled) minibatch is transformed into the loss.
 
     With a `mesh` (data parallelism, `rl.devices`) each minibatch is split over its devices:
     each computes its share of the forward and backward pass, and the losses' means (so the
@@ -319,11 +320,11 @@ def update(
             "clip_fraction": clip_fraction,
         }
         if "obs_aug" in mb:
-            mean_g, log_std_g = actor_dist(params["actor"], mb["obs_aug"], net_cfg)
-            logp_g = gaussian_log_prob(mb["actions_aug"], mean_g, log_std_g)
-            aux["symmetry_loss"], _, _ = policy_loss(
-                logp_g, mb.get("logp_aug", mb["logp"]), adv, cfg.clip, mb["mask"]
-            )
+            k = max(1, round(cfg.symmetry_fraction * (n // m)))
+            mean_g, log_std_g = actor_dist(params["actor"], mb["obs_aug"][:k], net_cfg)
+            logp_g = gaussian_log_prob(mb["actions_aug"][:k], mean_g, log_std_g)
+            old = mb.get("logp_aug", mb["logp"])[:k]
+            aux["symmetry_loss"], _, _ = policy_loss(logp_g, old, adv[:k], cfg.clip, mb["mask"][:k])
             total = total + cfg.symmetry_coef * aux["symmetry_loss"]
         if magnet is not None:
             kl = gaussian_kl(mean, log_std, mb["magnet_mean"], mb["magnet_log_std"])
