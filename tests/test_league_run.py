@@ -505,3 +505,28 @@ def test_export_names_a_league_member(fsp_run, tmp_path, capsys):
     assert max_abs(got, np.asarray(clip_action(raw))) <= 1e-5
     assert main(["export", f"{path}@pursuer:iter9", "--out", str(tmp_path / "x.onnx")]) == 2
     assert "no pursuer member 'iter9'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("exploiter_symmetry", [True, False])
+def test_an_exploiter_can_train_without_the_symmetry_loss(exploiter_symmetry):
+    """`league.exploiter_symmetry: false` leaves the symmetry loss to the main learners."""
+    from agilepe.league.strategy import SplitArenas
+
+    sets = [*TINY, "league.exploiter=evader", "train.ppo.symmetry_coef=1.0"]
+    sets.append(f"league.exploiter_symmetry={str(exploiter_symmetry).lower()}")
+    cfg = load_league_config("quick", "pfsp", sets)
+    env = PursuitEvasion(cfg.train.env)
+    strategy = SplitArenas(cfg, env, prioritized=True)
+    t = cfg.train
+    warm = {
+        role: ppo.init_train_state(
+            jax.random.PRNGKey(0), env.obs_dim, env.global_state_dim, 4, t.net, t.ppo, 1
+        )
+        for role in ("pursuer", "evader")
+    }
+    strategy.build(jax.random.PRNGKey(1), warm)
+    assert {r: tr.ppo.symmetry_coef for r, tr in strategy.trainers.items()} == {
+        "pursuer": 1.0,
+        "evader": 1.0,
+    }
+    assert strategy.exploiters["evader"].ppo.symmetry_coef == (1.0 if exploiter_symmetry else 0.0)

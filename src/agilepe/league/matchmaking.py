@@ -76,6 +76,10 @@ class LeagueConfig(Validated):
     policy joins its role's pool as `exploitN`, so the main learner meets what it found. none
     (the default): the paper's league."""
 
+    exploiter_symmetry: bool = True
+    """Whether main exploiters train with the symmetry loss too (`train.ppo.symmetry_coef`);
+    off, only the main learners do, and an exploiter answers the main policy as it plays."""
+
     exploiter_init: str = choice("warmup", "warmup", "fresh")
     """How a main exploiter starts: from its role's warm-up policy, playing at the curriculum's
     end; or `fresh` networks that follow `train.curriculum` over their own frames, as `agilepe

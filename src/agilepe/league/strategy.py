@@ -190,8 +190,11 @@ class SplitArenas(Strategy):
         for i, role in enumerate(self.cfg.league.exploiter_roles()):
             # Its opponent is the other role's learner itself, sampling as it trains.
             target = t.policy(other(role), deterministic=False, label=other(role))
+            ppo_cfg = self.ppo
+            if not self.cfg.league.exploiter_symmetry:
+                ppo_cfg = replace(ppo_cfg, symmetry_coef=0.0)
             trainer = Trainer(
-                self.env, role, target, t.net, self.ppo, self.total_iterations, self.mesh
+                self.env, role, target, t.net, ppo_cfg, self.total_iterations, self.mesh
             )
             carry = trainer.init(jax.random.fold_in(key, len(ROLES) + i))
             if self.cfg.league.exploiter_init == "warmup":
