@@ -410,11 +410,17 @@ def test_a_magnet_holds_the_policy_near_it():
     assert held_last < free_last - 0.3
 
 
-def _half_bandit(iters: int, symmetry_coef: float) -> float:
+def _half_bandit(iters: int, symmetry_coef: float, form: str = "surrogate") -> float:
     """A bandit seen only at o₀ > 0 whose target a* = (tanh o₀, tanh(o₁ − o₂)) is symmetric
     under o₀ → −o₀, a₀ → −a₀; the mean action's squared error on the unseen mirror half."""
     net = NetworkConfig(actor_hidden=(64, 64), critic_hidden=(64, 64))
-    cfg = PPOConfig(num_envs=256, num_steps=1, learning_rate=1e-3, symmetry_coef=symmetry_coef)
+    cfg = PPOConfig(
+        num_envs=256,
+        num_steps=1,
+        learning_rate=1e-3,
+        symmetry_coef=symmetry_coef,
+        symmetry_form=form,
+    )
     flip_o, flip_a = jnp.array([-1.0, 1, 1, 1]), jnp.array([-1.0, 1])
     target = lambda o: jnp.stack([jnp.tanh(o[:, 0]), jnp.tanh(o[:, 1] - o[:, 2])], -1)
     mirror = lambda obs, a, key: (obs * flip_o, a * flip_a)
@@ -441,10 +447,49 @@ def _half_bandit(iters: int, symmetry_coef: float) -> float:
     return float(jnp.mean(jnp.sum((mean - target(unseen)) ** 2, -1)))
 
 
-def test_symmetry_augmentation_teaches_the_mirror_half_it_never_visits():
-    without, with_mirror = _half_bandit(200, 0.0), _half_bandit(200, 1.0)
+@pytest.mark.parametrize("form", ["surrogate", "mirror"])
+def test_symmetry_augmentation_teaches_the_mirror_half_it_never_visits(form):
+    without, with_mirror = _half_bandit(200, 0.0), _half_bandit(200, 1.0, form)
     assert with_mirror < 0.05
     assert without > 4 * with_mirror
+
+
+def test_the_mirror_loss_is_the_distance_to_the_image_of_the_rollout_mean():
+    """`symmetry_form: mirror` reports mean ‖μ(g·s) − g·μ_old(s)‖², zero for a symmetric policy."""
+    net = NetworkConfig(actor_hidden=(8,), critic_hidden=(8,))
+    cfg = PPOConfig(
+        num_envs=64,
+        num_steps=1,
+        epochs=1,
+        minibatches=1,
+        symmetry_coef=1.0,
+        symmetry_form="mirror",
+    )
+    ts = init_train_state(jax.random.PRNGKey(0), 4, 4, 2, net, cfg, 1)
+    flip_o, flip_a = jnp.array([-1.0, 1, 1, 1]), jnp.array([-1.0, 1])
+    mirror = lambda obs, a, key: (obs * flip_o, a * flip_a)
+    obs = jax.random.normal(jax.random.PRNGKey(1), (64, 4))
+    actions, logp = act(ts, jax.random.PRNGKey(2), obs, net, cfg)
+    adv = jax.random.normal(jax.random.PRNGKey(3), (64,))
+    batch = Batch(obs, obs, actions, logp, jnp.zeros(64), adv, jnp.zeros(64))
+    _, metrics = update(ts, batch, jax.random.PRNGKey(4), net, cfg, augment=mirror)
+    mean, _ = actor_dist(ts.actor_params, obs, net)  # fresh stats: identity
+    mean_g, _ = actor_dist(ts.actor_params, obs * flip_o, net)
+    expected = jnp.mean(jnp.sum((mean_g - mean * flip_a) ** 2, -1))
+    assert float(expected) > 1e-4  # a random network is not symmetric: the case is telling
+    np.testing.assert_allclose(metrics["symmetry_loss"], expected, rtol=1e-4, atol=1e-7)
+    # A policy that ignores o₀ and outputs a₀ = 0 is mirror-symmetric: nothing to pull.
+    hidden = ts.actor_params["MLP_0"]["Dense_0"]
+    head = ts.actor_params["Dense_0"]
+    actor = dict(
+        ts.actor_params,
+        MLP_0={"Dense_0": {**hidden, "kernel": hidden["kernel"].at[0].set(0.0)}},
+        Dense_0={"kernel": head["kernel"].at[:, 0].set(0.0), "bias": jnp.zeros(2)},
+    )
+    _, metrics = update(
+        ts.replace(actor_params=actor), batch, jax.random.PRNGKey(4), net, cfg, augment=mirror
+    )
+    np.testing.assert_allclose(metrics["symmetry_loss"], 0.0, atol=1e-10)
 
 
 @pytest.mark.parametrize(

@@ -253,7 +253,11 @@ def update(
     of the rollout policy at the original observation, so by default (`symmetry_ratio`
     "behavior") its old log-probability is the original sample's (the transformations keep
     volume); "current" takes the rollout policy's at the transformed sample instead, which
-    is not the density the action came from unless the policy is already symmetric. Only the
+    is not the density the action came from unless the policy is already symmetric. With
+    `symmetry_form` "mirror" the term is instead the squared distance between the mean action
+    at each transformed observation and the transformed mean of the rollout policy at the
+    original (the mirror loss of Yu et al., 2018): no importance ratio, so no clipping that
+    keeps only the transformed samples of positive advantage when the ratios start far from 1. Only the
     first `symmetry_fraction` of each (shuffled) minibatch is transformed into the loss.
 
     With a `mesh` (data parallelism, `rl.devices`) each minibatch is split over its devices:
@@ -290,7 +294,12 @@ def update(
         "targets": targets,
         "mask": mask,
     }
-    if augment is not None and cfg.symmetry_coef > 0:
+    if augment is not None and cfg.symmetry_coef > 0 and cfg.symmetry_form == "mirror":
+        # The image of the mean is the mean of the image: the action maps are linear.
+        mean0, _ = actor_dist(ts.actor_params, data["obs"], net_cfg)
+        obs_aug, target = augment(batch.obs, mean0, jax.random.fold_in(key, 1))
+        data["obs_aug"], data["mirror_target"] = _actor_in(ts, obs_aug, cfg), target
+    elif augment is not None and cfg.symmetry_coef > 0:
         obs_aug, act_aug = augment(batch.obs, batch.actions, jax.random.fold_in(key, 1))
         data["obs_aug"], data["actions_aug"] = _actor_in(ts, obs_aug, cfg), act_aug
         if cfg.symmetry_ratio == "current":  # "behavior" divides by the batch's own logp
@@ -322,9 +331,15 @@ def update(
         if "obs_aug" in mb:
             k = max(1, round(cfg.symmetry_fraction * (n // m)))
             mean_g, log_std_g = actor_dist(params["actor"], mb["obs_aug"][:k], net_cfg)
-            logp_g = gaussian_log_prob(mb["actions_aug"][:k], mean_g, log_std_g)
-            old = mb.get("logp_aug", mb["logp"])[:k]
-            aux["symmetry_loss"], _, _ = policy_loss(logp_g, old, adv[:k], cfg.clip, mb["mask"][:k])
+            if "mirror_target" in mb:
+                err = jnp.sum((mean_g - mb["mirror_target"][:k]) ** 2, -1)
+                aux["symmetry_loss"] = masked_mean(err, mb["mask"][:k])
+            else:
+                logp_g = gaussian_log_prob(mb["actions_aug"][:k], mean_g, log_std_g)
+                old = mb.get("logp_aug", mb["logp"])[:k]
+                aux["symmetry_loss"], _, _ = policy_loss(
+                    logp_g, old, adv[:k], cfg.clip, mb["mask"][:k]
+                )
             total = total + cfg.symmetry_coef * aux["symmetry_loss"]
         if magnet is not None:
             kl = gaussian_kl(mean, log_std, mb["magnet_mean"], mb["magnet_log_std"])
