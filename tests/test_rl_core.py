@@ -410,6 +410,25 @@ def test_a_magnet_holds_the_policy_near_it():
     assert held_last < free_last - 0.3
 
 
+FLIP_O, FLIP_A = jnp.array([-1.0, 1, 1, 1]), jnp.array([-1.0, 1])
+"""The mirror o₀ → −o₀, a₀ → −a₀ of the symmetry tests' 4-input, 2-action policies."""
+
+
+def _mirror(obs, actions, key):
+    """The `augment` of the symmetry tests: every sample mirrored."""
+    return obs * FLIP_O, actions * FLIP_A
+
+
+def _one_update_case(**symmetry) -> tuple:
+    """(net, cfg, train state) for one full-batch SGD step with a symmetry term."""
+    net = NetworkConfig(actor_hidden=(8,), critic_hidden=(8,))
+    cfg = PPOConfig(
+        num_envs=64, num_steps=1, epochs=1, minibatches=1, symmetry_coef=1.0, **symmetry
+    )
+    ts = init_train_state(jax.random.PRNGKey(0), 4, 4, 2, net, cfg, 1)
+    return net, cfg, ts
+
+
 def _half_bandit(iters: int, symmetry_coef: float, form: str = "surrogate") -> float:
     """A bandit seen only at o₀ > 0 whose target a* = (tanh o₀, tanh(o₁ − o₂)) is symmetric
     under o₀ → −o₀, a₀ → −a₀; the mean action's squared error on the unseen mirror half."""
@@ -421,9 +440,7 @@ def _half_bandit(iters: int, symmetry_coef: float, form: str = "surrogate") -> f
         symmetry_coef=symmetry_coef,
         symmetry_form=form,
     )
-    flip_o, flip_a = jnp.array([-1.0, 1, 1, 1]), jnp.array([-1.0, 1])
     target = lambda o: jnp.stack([jnp.tanh(o[:, 0]), jnp.tanh(o[:, 1] - o[:, 2])], -1)
-    mirror = lambda obs, a, key: (obs * flip_o, a * flip_a)
     ts = init_train_state(jax.random.PRNGKey(0), 4, 4, 2, net, cfg, iters * cfg.steps_per_update)
     n = cfg.num_envs
 
@@ -438,11 +455,11 @@ def _half_bandit(iters: int, symmetry_coef: float, form: str = "surrogate") -> f
             reward[None], raw[None], jnp.zeros((1, n)), ones, ones, cfg.gamma, cfg.gae_lambda
         )
         batch = Batch(obs, obs, actions, logp, values, adv[0], ret[0])
-        return update(ts, batch, k_upd, net, cfg, augment=mirror)[0], None
+        return update(ts, batch, k_upd, net, cfg, augment=_mirror)[0], None
 
     ts, _ = jax.lax.scan(iteration, ts, jax.random.split(jax.random.PRNGKey(1), iters))
     obs = jnp.abs(jax.random.normal(jax.random.PRNGKey(2), (512, 4))) * jnp.array([1, 1, 1, 0.0])
-    unseen = (obs + 0.1) * flip_o
+    unseen = (obs + 0.1) * FLIP_O
     mean, _ = act(ts, jax.random.PRNGKey(3), unseen, net, cfg, deterministic=True)
     return float(jnp.mean(jnp.sum((mean - target(unseen)) ** 2, -1)))
 
@@ -456,26 +473,15 @@ def test_symmetry_augmentation_teaches_the_mirror_half_it_never_visits(form):
 
 def test_the_mirror_loss_is_the_distance_to_the_image_of_the_rollout_mean():
     """`symmetry_form: mirror` reports mean ‖μ(g·s) − g·μ_old(s)‖², zero for a symmetric policy."""
-    net = NetworkConfig(actor_hidden=(8,), critic_hidden=(8,))
-    cfg = PPOConfig(
-        num_envs=64,
-        num_steps=1,
-        epochs=1,
-        minibatches=1,
-        symmetry_coef=1.0,
-        symmetry_form="mirror",
-    )
-    ts = init_train_state(jax.random.PRNGKey(0), 4, 4, 2, net, cfg, 1)
-    flip_o, flip_a = jnp.array([-1.0, 1, 1, 1]), jnp.array([-1.0, 1])
-    mirror = lambda obs, a, key: (obs * flip_o, a * flip_a)
+    net, cfg, ts = _one_update_case(symmetry_form="mirror")
     obs = jax.random.normal(jax.random.PRNGKey(1), (64, 4))
     actions, logp = act(ts, jax.random.PRNGKey(2), obs, net, cfg)
     adv = jax.random.normal(jax.random.PRNGKey(3), (64,))
     batch = Batch(obs, obs, actions, logp, jnp.zeros(64), adv, jnp.zeros(64))
-    _, metrics = update(ts, batch, jax.random.PRNGKey(4), net, cfg, augment=mirror)
+    _, metrics = update(ts, batch, jax.random.PRNGKey(4), net, cfg, augment=_mirror)
     mean, _ = actor_dist(ts.actor_params, obs, net)  # fresh stats: identity
-    mean_g, _ = actor_dist(ts.actor_params, obs * flip_o, net)
-    expected = jnp.mean(jnp.sum((mean_g - mean * flip_a) ** 2, -1))
+    mean_g, _ = actor_dist(ts.actor_params, obs * FLIP_O, net)
+    expected = jnp.mean(jnp.sum((mean_g - mean * FLIP_A) ** 2, -1))
     assert float(expected) > 1e-4  # a random network is not symmetric: the case is telling
     np.testing.assert_allclose(metrics["symmetry_loss"], expected, rtol=1e-4, atol=1e-7)
     # A policy that ignores o₀ and outputs a₀ = 0 is mirror-symmetric: nothing to pull.
@@ -487,7 +493,7 @@ def test_the_mirror_loss_is_the_distance_to_the_image_of_the_rollout_mean():
         Dense_0={"kernel": head["kernel"].at[:, 0].set(0.0), "bias": jnp.zeros(2)},
     )
     _, metrics = update(
-        ts.replace(actor_params=actor), batch, jax.random.PRNGKey(4), net, cfg, augment=mirror
+        ts.replace(actor_params=actor), batch, jax.random.PRNGKey(4), net, cfg, augment=_mirror
     )
     np.testing.assert_allclose(metrics["symmetry_loss"], 0.0, atol=1e-10)
 
@@ -499,33 +505,21 @@ def test_the_symmetry_surrogate_weighs_by_the_density_the_action_came_from(ratio
     """The transformed action g·a was drawn from the image of the rollout policy at s, so
     `behavior` divides by π_old(a | s); `current` by π_old(g·a | g·s), a ratio of 1 here. A
     `symmetry_fraction` below 1 takes the surrogate over the shuffled minibatch's first share."""
-    net = NetworkConfig(actor_hidden=(8,), critic_hidden=(8,))
-    cfg = PPOConfig(
-        num_envs=64,
-        num_steps=1,
-        epochs=1,
-        minibatches=1,
-        symmetry_coef=1.0,
-        symmetry_ratio=ratio,
-        symmetry_fraction=fraction,
-    )
-    ts = init_train_state(jax.random.PRNGKey(0), 4, 4, 2, net, cfg, 1)
+    net, cfg, ts = _one_update_case(symmetry_ratio=ratio, symmetry_fraction=fraction)
     # A policy that prefers a₀ > 0 everywhere is not mirror-symmetric, so the two differ.
     actor = dict(
         ts.actor_params, Dense_0={**ts.actor_params["Dense_0"], "bias": jnp.array([0.8, 0.0])}
     )
     ts = ts.replace(actor_params=actor)
-    flip_o, flip_a = jnp.array([-1.0, 1, 1, 1]), jnp.array([-1.0, 1])
-    mirror = lambda obs, a, key: (obs * flip_o, a * flip_a)
     k_obs, k_act, k_adv = jax.random.split(jax.random.PRNGKey(1), 3)
     obs = jax.random.normal(k_obs, (64, 4))
     actions, logp = act(ts, k_act, obs, net, cfg)
     adv = jax.random.normal(k_adv, (64,))
     batch = Batch(obs, obs, actions, logp, jnp.zeros(64), adv, jnp.zeros(64))
     key = jax.random.PRNGKey(2)
-    _, metrics = update(ts, batch, key, net, cfg, augment=mirror)
-    mean, log_std = actor_dist(ts.actor_params, obs * flip_o, net)  # fresh stats: identity
-    logp_g = gaussian_log_prob(actions * flip_a, mean, log_std)
+    _, metrics = update(ts, batch, key, net, cfg, augment=_mirror)
+    mean, log_std = actor_dist(ts.actor_params, obs * FLIP_O, net)  # fresh stats: identity
+    logp_g = gaussian_log_prob(actions * FLIP_A, mean, log_std)
     # The one epoch's shuffle, as `update` draws it; the advantages are standardized over the
     # whole minibatch before the share is taken.
     first = jax.random.permutation(jax.random.split(key, 1)[0], 64)[: round(64 * fraction)]

@@ -257,8 +257,8 @@ def update(
     `symmetry_form` "mirror" the term is instead the squared distance between the mean action
     at each transformed observation and the transformed mean of the rollout policy at the
     original (the mirror loss of Yu et al., 2018): no importance ratio, so no clipping that
-    keeps only the transformed samples of positive advantage when the ratios start far from 1. Only the
-    first `symmetry_fraction` of each (shuffled) minibatch is transformed into the loss.
+    keeps only the transformed samples of positive advantage when the ratios start far from
+    1. Only the first `symmetry_fraction` of each (shuffled) minibatch enters the term.
 
     With a `mesh` (data parallelism, `rl.devices`) each minibatch is split over its devices:
     each computes its share of the forward and backward pass, and the losses' means (so the
@@ -294,17 +294,20 @@ def update(
         "targets": targets,
         "mask": mask,
     }
-    if augment is not None and cfg.symmetry_coef > 0 and cfg.symmetry_form == "mirror":
-        # The image of the mean is the mean of the image: the action maps are linear.
-        mean0, _ = actor_dist(ts.actor_params, data["obs"], net_cfg)
-        obs_aug, target = augment(batch.obs, mean0, jax.random.fold_in(key, 1))
-        data["obs_aug"], data["mirror_target"] = _actor_in(ts, obs_aug, cfg), target
-    elif augment is not None and cfg.symmetry_coef > 0:
-        obs_aug, act_aug = augment(batch.obs, batch.actions, jax.random.fold_in(key, 1))
-        data["obs_aug"], data["actions_aug"] = _actor_in(ts, obs_aug, cfg), act_aug
-        if cfg.symmetry_ratio == "current":  # "behavior" divides by the batch's own logp
+    if augment is not None and cfg.symmetry_coef > 0:
+        k_aug = jax.random.fold_in(key, 1)
+        if cfg.symmetry_form == "mirror":
+            # The image of the mean is the mean of the image: the action maps are linear.
+            mean0, _ = actor_dist(ts.actor_params, data["obs"], net_cfg)
+            obs_aug, data["mirror_target"] = augment(batch.obs, mean0, k_aug)
+        else:
+            obs_aug, data["actions_aug"] = augment(batch.obs, batch.actions, k_aug)
+        data["obs_aug"] = _actor_in(ts, obs_aug, cfg)
+        if cfg.symmetry_form == "surrogate" and cfg.symmetry_ratio == "current":
+            # "behavior" divides by the batch's own logp
             mean0, log_std0 = actor_dist(ts.actor_params, data["obs_aug"], net_cfg)
-            data["logp_aug"] = gaussian_log_prob(act_aug, mean0, log_std0)
+            data["logp_aug"] = gaussian_log_prob(data["actions_aug"], mean0, log_std0)
+    share = max(1, round(cfg.symmetry_fraction * (n // m)))  # per minibatch, static
     if magnet is not None:  # the magnet is fixed: its outputs once per update, not per step
         data["magnet_mean"], data["magnet_log_std"] = policy_dist(magnet, batch.obs, net_cfg, cfg)
     tx = make_optimizer(cfg, ts.total_updates)
@@ -329,7 +332,7 @@ def update(
             "clip_fraction": clip_fraction,
         }
         if "obs_aug" in mb:
-            k = max(1, round(cfg.symmetry_fraction * (n // m)))
+            k = share
             mean_g, log_std_g = actor_dist(params["actor"], mb["obs_aug"][:k], net_cfg)
             if "mirror_target" in mb:
                 err = jnp.sum((mean_g - mb["mirror_target"][:k]) ** 2, -1)
