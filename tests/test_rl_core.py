@@ -36,6 +36,7 @@ from agilepe.rl import (
     policy_loss,
     predict_values,
     standardize,
+    truncated_is_loss,
     update,
     update_obs_stats,
     value_loss,
@@ -464,7 +465,7 @@ def _half_bandit(iters: int, symmetry_coef: float, form: str = "surrogate") -> f
     return float(jnp.mean(jnp.sum((mean - target(unseen)) ** 2, -1)))
 
 
-@pytest.mark.parametrize("form", ["surrogate", "mirror"])
+@pytest.mark.parametrize("form", ["surrogate", "mirror", "truncated"])
 def test_symmetry_augmentation_teaches_the_mirror_half_it_never_visits(form):
     without, with_mirror = _half_bandit(200, 0.0), _half_bandit(200, 1.0, form)
     assert with_mirror < 0.05
@@ -499,13 +500,22 @@ def test_the_mirror_loss_is_the_distance_to_the_image_of_the_rollout_mean():
 
 
 @pytest.mark.parametrize(
-    ("ratio", "fraction"), [("behavior", 1.0), ("current", 1.0), ("behavior", 0.25)]
+    ("ratio", "fraction", "form"),
+    [
+        ("behavior", 1.0, "surrogate"),
+        ("current", 1.0, "surrogate"),
+        ("behavior", 0.25, "surrogate"),
+        ("behavior", 1.0, "truncated"),
+    ],
 )
-def test_the_symmetry_surrogate_weighs_by_the_density_the_action_came_from(ratio, fraction):
+def test_the_symmetry_surrogate_weighs_by_the_density_the_action_came_from(ratio, fraction, form):
     """The transformed action g·a was drawn from the image of the rollout policy at s, so
     `behavior` divides by π_old(a | s); `current` by π_old(g·a | g·s), a ratio of 1 here. A
-    `symmetry_fraction` below 1 takes the surrogate over the shuffled minibatch's first share."""
-    net, cfg, ts = _one_update_case(symmetry_ratio=ratio, symmetry_fraction=fraction)
+    `symmetry_fraction` below 1 takes the surrogate over the shuffled minibatch's first share;
+    `truncated` is −mean(min(ρ, 1 + clip)·A·log π) over the same samples."""
+    net, cfg, ts = _one_update_case(
+        symmetry_ratio=ratio, symmetry_fraction=fraction, symmetry_form=form
+    )
     # A policy that prefers a₀ > 0 everywhere is not mirror-symmetric, so the two differ.
     actor = dict(
         ts.actor_params, Dense_0={**ts.actor_params["Dense_0"], "bias": jnp.array([0.8, 0.0])}
@@ -523,15 +533,30 @@ def test_the_symmetry_surrogate_weighs_by_the_density_the_action_came_from(ratio
     # The one epoch's shuffle, as `update` draws it; the advantages are standardized over the
     # whole minibatch before the share is taken.
     first = jax.random.permutation(jax.random.split(key, 1)[0], 64)[: round(64 * fraction)]
-    expected = policy_loss(
-        logp_g[first],
-        (logp if ratio == "behavior" else logp_g)[first],
-        standardize(adv)[first],
-        cfg.clip,
-    )
-    np.testing.assert_allclose(metrics["symmetry_loss"], expected[0], rtol=1e-4, atol=1e-6)
+    old, a = (logp if ratio == "behavior" else logp_g)[first], standardize(adv)[first]
+    if form == "truncated":
+        rho = np.minimum(np.exp(logp_g[first] - old), 1.0 + cfg.clip)
+        expected = -np.mean(rho * a * logp_g[first])
+    else:
+        expected = policy_loss(logp_g[first], old, a, cfg.clip)[0]
+    np.testing.assert_allclose(metrics["symmetry_loss"], expected, rtol=1e-4, atol=1e-6)
     if ratio == "behavior":
-        assert abs(float(expected[0])) > 0.05  # the ratios are far from 1: the case is telling
+        assert abs(float(expected)) > 0.05  # the ratios are far from 1: the case is telling
+
+
+def test_the_truncated_loss_keeps_the_negative_advantages_the_clip_drops():
+    """At ratios below 1 − clip PPO's surrogate has no gradient for samples of negative advantage
+    (so only the positive ones move a policy that did not draw the samples); the truncated
+    form's gradient is −ρ·A / n for each, whatever the sign, and ρ is capped at 1 + clip."""
+    clip = 0.2
+    logp_old = jnp.zeros(4)
+    logp_new = jnp.log(jnp.array([0.1, 0.3, 0.1, 3.0]))
+    adv = jnp.array([1.0, -1.0, -2.0, 1.0])
+    g_clip = jax.grad(lambda lp: policy_loss(lp, logp_old, adv, clip)[0])(logp_new)
+    g_trunc = jax.grad(lambda lp: truncated_is_loss(lp, logp_old, adv, 1.0 + clip))(logp_new)
+    np.testing.assert_allclose(g_clip[1:3], 0.0)  # negative advantages: dropped
+    assert float(g_clip[0]) < 0  # positive advantage: raised
+    np.testing.assert_allclose(g_trunc, -jnp.array([0.1, -0.3, -0.2, 1.2]) / 4, rtol=1e-5)
 
 
 # ------------------------------------------------------------------------------------ config

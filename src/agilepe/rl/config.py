@@ -56,10 +56,12 @@ class PPOConfig(Validated):
     """The transformed samples' old log-probability: the rollout's at the original sample
     (`behavior`, the density the transformed action was drawn from) or the rollout policy's
     at the transformed sample (`current`, every ratio starts at 1)."""
-    symmetry_form: str = choice("surrogate", "surrogate", "mirror")
+    symmetry_form: str = choice("surrogate", "surrogate", "mirror", "truncated")
     """How the symmetry enters the loss: the clipped surrogate on the transformed samples
-    (`surrogate`), or the squared distance between the mean action at each transformed
-    observation and the image of the rollout policy's mean at the original (`mirror`)."""
+    (`surrogate`), the squared distance between the mean action at each transformed
+    observation and the image of the rollout policy's mean at the original (`mirror`), or
+    the importance-weighted policy gradient with the ratio truncated at 1 + clip and not
+    clipped below (`truncated`)."""
     symmetry_fraction: float = bounded(1.0, 0.0, 1.0, lo_open=True)
     """Share of each minibatch whose transformed copy enters the symmetry loss (its cost scales
     with it; the samples are the minibatch's first, which the shuffle makes random)."""

@@ -115,6 +115,19 @@ def policy_loss(
     return loss, lax.stop_gradient(clip_fraction), lax.stop_gradient(approx_kl)
 
 
+def truncated_is_loss(
+    logp_new: Array, logp_old: Array, adv: Array, cap: float, mask: Array | None = None
+) -> Array:
+    """Off-policy policy-gradient loss −mean(sg(min(ρ, cap))·A·log π), ρ = π / π_old.
+
+    Unlike the clipped surrogate, a ratio far below 1 shrinks the gradient of every sample alike
+    instead of zeroing only those of negative advantage, so it carries no bias towards a wider
+    policy (the surrogate's on samples the policy did not draw).
+    """
+    weight = lax.stop_gradient(jnp.minimum(jnp.exp(logp_new - logp_old), cap))
+    return -masked_mean(weight * adv * logp_new, mask)
+
+
 def value_loss(
     v_new: Array, v_old: Array, target: Array, clip: float, mask: Array | None = None
 ) -> Array:
@@ -258,7 +271,9 @@ def update(
     at each transformed observation and the transformed mean of the rollout policy at the
     original (the mirror loss of Yu et al., 2018): no importance ratio, so no clipping that
     keeps only the transformed samples of positive advantage when the ratios start far from
-    1. Only the first `symmetry_fraction` of each (shuffled) minibatch enters the term.
+    1. `truncated` weighs each transformed sample's policy gradient by its ratio (truncated at
+    1 + clip) without PPO's clip, which would keep only the positive advantages there. Only
+    the first `symmetry_fraction` of each (shuffled) minibatch enters the term.
 
     With a `mesh` (data parallelism, `rl.devices`) each minibatch is split over its devices:
     each computes its share of the forward and backward pass, and the losses' means (so the
@@ -303,7 +318,7 @@ def update(
         else:
             obs_aug, data["actions_aug"] = augment(batch.obs, batch.actions, k_aug)
         data["obs_aug"] = _actor_in(ts, obs_aug, cfg)
-        if cfg.symmetry_form == "surrogate" and cfg.symmetry_ratio == "current":
+        if cfg.symmetry_form != "mirror" and cfg.symmetry_ratio == "current":
             # "behavior" divides by the batch's own logp
             mean0, log_std0 = actor_dist(ts.actor_params, data["obs_aug"], net_cfg)
             data["logp_aug"] = gaussian_log_prob(data["actions_aug"], mean0, log_std0)
@@ -340,9 +355,14 @@ def update(
             else:
                 logp_g = gaussian_log_prob(mb["actions_aug"][:k], mean_g, log_std_g)
                 old = mb.get("logp_aug", mb["logp"])[:k]
-                aux["symmetry_loss"], _, _ = policy_loss(
-                    logp_g, old, adv[:k], cfg.clip, mb["mask"][:k]
-                )
+                if cfg.symmetry_form == "truncated":
+                    aux["symmetry_loss"] = truncated_is_loss(
+                        logp_g, old, adv[:k], 1.0 + cfg.clip, mb["mask"][:k]
+                    )
+                else:
+                    aux["symmetry_loss"], _, _ = policy_loss(
+                        logp_g, old, adv[:k], cfg.clip, mb["mask"][:k]
+                    )
             total = total + cfg.symmetry_coef * aux["symmetry_loss"]
         if magnet is not None:
             kl = gaussian_kl(mean, log_std, mb["magnet_mean"], mb["magnet_log_std"])
