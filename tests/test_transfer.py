@@ -407,3 +407,40 @@ def test_benchmarks_refuse_a_bad_plant_override_naming_the_field(name, argv, cap
     assert bench.main([*argv, "--plant-set", "airframe.body_mass=-1"]) == 2
     err = capsys.readouterr().err
     assert "airframe.body_mass" in err and "[0.005, 50]" in err
+
+
+def _s2s_file(fov_train, fov_mj, oob_mj, role="pursuer"):
+    """A `sim2sim.py --json` result of one match: the learned `role` against `scripted:flee`."""
+    n = len(fov_train)
+    per = lambda fov, oob: {"in_fov_rate": fov, f"{role}_oob": oob}  # noqa: E731
+    p, e = ("runs/x@pursuer:refined", "scripted:flee")[:: 1 if role == "pursuer" else -1]
+    match = {"pursuer": p, "evader": e, "learned": [role], "per_episode": {
+        "training_sim": per(fov_train, [False] * n), "mujoco": per(fov_mj, oob_mj)}}  # fmt: skip
+    return {"matches": [match]}
+
+
+def test_sim2sim_seeds_pools_each_seeds_gaps_and_exits(monkeypatch, tmp_path, capsys):
+    """Two seeds, hand-made: per-seed gaps, their mean and std, the paired pool and the exits
+    summed over seeds with their Wilson bound; an evader's gap has the opposite sign."""
+    bench = _benchmark("sim2sim_seeds", monkeypatch)
+    s0 = _s2s_file([0.9, 0.8], [0.8, 0.8], [False, True])  # gaps 0.1, 0.0
+    s1 = _s2s_file([0.5, 0.7], [0.6, 0.6], [False, False])  # gaps −0.1, 0.1
+    (row,) = bench.pool({"full": [s0, s1]})
+    np.testing.assert_allclose(row["gap_per_seed"], [0.05, 0.0])
+    np.testing.assert_allclose(row["gap_seed_mean"], 0.025)
+    np.testing.assert_allclose(row["gap_seed_std"], np.std([0.05, 0.0], ddof=1))
+    np.testing.assert_allclose(row["gap_pooled"]["mean"], 0.025)
+    assert row["mujoco_oob"]["count"] == 1 and row["mujoco_oob"]["episodes"] == 4
+    assert row["training_oob"]["count"] == 0 and row["opponent"] == "scripted:flee"
+    np.testing.assert_allclose(row["mujoco_oob"]["high"], bench.wilson(1, 4)[2])
+    (ev,) = bench.pool({"full": [_s2s_file([0.9], [0.8], [False], role="evader")]})
+    np.testing.assert_allclose(ev["gap_per_seed"], [-0.1])
+    # The command line reads the files and prints one row; a bad argument is a clear error.
+    for i, s in enumerate((s0, s1)):
+        (tmp_path / f"s{i}.json").write_text(__import__("json").dumps(s))
+    files = f"{tmp_path / 's0.json'},{tmp_path / 's1.json'}"
+    assert bench.main([f"full={files}"]) == 0
+    assert "| full | pursuer vs scripted:flee | 2 | +0.050 / +0.000 |" in capsys.readouterr().out
+    assert bench.main(["full"]) == 2
+    assert "expected NAME=FILE" in capsys.readouterr().err
+    assert bench.main([f"full={tmp_path / 'missing.json'}"]) == 2
