@@ -93,9 +93,10 @@ def markdown(rows: list[dict]) -> str:
     for r in rows:
         per_seed = " / ".join(f"{g:+.3f}" for g in r["gap_per_seed"])
         mj, tr = r["mujoco_oob"], r["training_oob"]
+        std = "–" if r["seeds"] < 2 else f"{r['gap_seed_std']:.3f}"  # one seed has no spread
         lines.append(
             f"| {r['variant']} | {r['role']} vs {r['opponent']} | {r['seeds']} | {per_seed} "
-            f"| {r['gap_seed_mean']:+.3f} ± {r['gap_seed_std']:.3f} "
+            f"| {r['gap_seed_mean']:+.3f} ± {std} "
             f"| {r['gap_pooled']['mean']:+.3f} ± {r['gap_pooled']['ci']:.3f} "
             f"| {mj['count']} / {mj['episodes']} (≤ {100 * mj['high']:.1f} %) "
             f"| {tr['count']} / {tr['episodes']} |"
