@@ -58,6 +58,21 @@ def test_layout_is_contiguous_and_names_own_state(env):
     assert env.describe_observation()[0] == ("own_pos", 0, 3)
 
 
+@pytest.mark.parametrize("sign", ["integrated", "positive"])
+def test_the_own_quaternion_is_observed_with_the_configured_sign(env, sign):
+    """A drone turned past 180° has an integrated quaternion with w < 0: `integrated` shows it
+    as it is, `positive` shows −q (the same attitude, w ≥ 0); w ≥ 0 is shown as it is."""
+    e = PursuitEvasion(dataclasses.replace(env.cfg, quat_sign=sign))
+    _, state = e.reset(jax.random.PRNGKey(0))
+    half = jnp.radians(jnp.array([200.0, 30.0])) / 2  # pursuer past 180°, evader not
+    q = jnp.stack([jnp.cos(half), 0 * half, 0 * half, jnp.sin(half)], -1)
+    state = state.replace(drones=state.drones.replace(quat=q))
+    seen = e.observe(state)[:, e.obs_layout["own_quat"]]
+    assert float(q[0, 0]) < 0
+    want = q.at[0].set(-q[0]) if sign == "positive" else q
+    np.testing.assert_allclose(seen, want, atol=1e-7)
+
+
 def test_layout_names_the_opponent_attitude_window(env):
     cfg = env.cfg
     lay = env.obs_layout
