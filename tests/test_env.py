@@ -58,18 +58,28 @@ def test_layout_is_contiguous_and_names_own_state(env):
     assert env.describe_observation()[0] == ("own_pos", 0, 3)
 
 
-@pytest.mark.parametrize("sign", ["integrated", "positive"])
-def test_the_own_quaternion_is_observed_with_the_configured_sign(env, sign):
-    """A drone turned past 180° has an integrated quaternion with w < 0: `integrated` shows it
-    as it is, `positive` shows −q (the same attitude, w ≥ 0); w ≥ 0 is shown as it is."""
-    e = PursuitEvasion(dataclasses.replace(env.cfg, quat_sign=sign))
+@pytest.mark.parametrize("form", ["quaternion", "positive", "axes"])
+def test_the_own_attitude_is_observed_in_the_configured_form(env, form):
+    """A drone turned past 180° has an integrated quaternion with w < 0: `quaternion` shows it
+    as it is, `positive` shows −q (the same attitude, w ≥ 0), `axes` its body x and z axes."""
+    e = PursuitEvasion(dataclasses.replace(env.cfg, own_attitude=form))
     _, state = e.reset(jax.random.PRNGKey(0))
     half = jnp.radians(jnp.array([200.0, 30.0])) / 2  # pursuer past 180°, evader not
     q = jnp.stack([jnp.cos(half), 0 * half, 0 * half, jnp.sin(half)], -1)
     state = state.replace(drones=state.drones.replace(quat=q))
-    seen = e.observe(state)[:, e.obs_layout["own_quat"]]
     assert float(q[0, 0]) < 0
-    want = q.at[0].set(-q[0]) if sign == "positive" else q
+    if form == "axes":
+        seen = e.observe(state)[:, e.obs_layout["own_attitude"]]
+        assert e.obs_dim == env.obs_dim + 2
+        np.testing.assert_allclose(seen, np.stack([axes_of(x) for x in q]), atol=1e-6)
+        # A limited script reads its own attitude back from the axes (w ≥ 0).
+        from agilepe.control.perception import view_from_observation
+
+        view = view_from_observation(e, e.observe(state)[0])
+        np.testing.assert_allclose(view.quat, -q[0], atol=1e-6)
+        return
+    seen = e.observe(state)[:, e.obs_layout["own_quat"]]
+    want = q.at[0].set(-q[0]) if form == "positive" else q
     np.testing.assert_allclose(seen, want, atol=1e-7)
 
 

@@ -171,6 +171,19 @@ def _random_flight(key, cfg, n, steps):
     return s
 
 
+def test_from_axes_inverts_the_rotation_matrix_near_every_half_turn():
+    # Random attitudes, plus rotations within 1e-4 rad of 180° about each axis, where the
+    # trace pivot of the textbook formula divides by nearly zero.
+    q = Q.normalize(jax.random.normal(jax.random.PRNGKey(3), (4096, 4)))
+    half = [Q.from_axis_angle(jnp.asarray(a), jnp.float32(math.pi - 1e-4)) for a in np.eye(3)]
+    q = jnp.concatenate([q, jnp.stack(half)])
+    rot = Q.to_matrix(q)
+    back = np.asarray(Q.from_axes(rot[..., 0], rot[..., 2]))
+    same_sign = np.where(np.asarray(q[:, :1]) < 0, -np.asarray(q), np.asarray(q))
+    np.testing.assert_allclose(back, same_sign, atol=2e-6)
+    assert (back[:, 0] >= 0).all()
+
+
 def test_same_key_gives_identical_trajectories():
     cfg = SimConfig()
     a = _random_flight(jax.random.PRNGKey(7), cfg, 16, 50)

@@ -55,10 +55,14 @@ def _world(state, g: int):
 
 
 @pytest.mark.parametrize(
-    "teams, obstacles", [((1, 1), 2), ((2, 1), 0)], ids=["1v1-obstacles", "2v1"]
+    "teams, obstacles, attitude",
+    [((1, 1), 2, "quaternion"), ((2, 1), 0, "quaternion"), ((1, 1), 2, "axes")],
+    ids=["1v1-obstacles", "2v1", "1v1-own-axes"],
 )
-def test_every_element_maps_observations_of_a_flown_episode(teams, obstacles):
-    cfg = EnvConfig(num_pursuers=teams[0], num_evaders=teams[1], num_obstacles=obstacles)
+def test_every_element_maps_observations_of_a_flown_episode(teams, obstacles, attitude):
+    cfg = EnvConfig(
+        num_pursuers=teams[0], num_evaders=teams[1], num_obstacles=obstacles, own_attitude=attitude
+    )
     env = PursuitEvasion(cfg)
     params = env.default_params().replace(randomization=jnp.float32(0.0))
     _, state = env.reset(jax.random.PRNGKey(4), params)

@@ -110,7 +110,12 @@ def view_from_observation(env: PursuitEvasion, obs: Array) -> View:
     """The limited view: one agent's observation row (obs_dim,) parsed by the layout."""
     lay = env.obs_layout
     cfg = env.cfg
-    pos, quat, vel = obs[lay["own_pos"]], obs[lay["own_quat"]], obs[lay["own_vel"]]
+    pos, vel = obs[lay["own_pos"]], obs[lay["own_vel"]]
+    if "own_quat" in lay:
+        quat = obs[lay["own_quat"]]
+    else:  # `own_attitude: axes`
+        axes = obs[lay["own_attitude"]]
+        quat = Q.from_axes(axes[:3], axes[3:])
     rows = []
     for o in range(cfg.max_opponents):
         newest = obs[lay[f"opp{o}_history"]][:ENTRY]

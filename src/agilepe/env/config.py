@@ -104,9 +104,11 @@ class EnvConfig(Validated):
     """Nearest obstacles in each observation (padded and flagged when there are fewer)."""
     mask_value: float = bounded(0.0, -100.0, 100.0)
     """Fill value of opponent entries that were not visible at that step."""
-    quat_sign: str = choice("integrated", "integrated", "positive")
-    """The own quaternion's sign in the observation: as integrated (it enters w < 0 after a
-    turn past 180°, a half spawns never start in) or `positive`, w ≥ 0 (the spawns' half)."""
+    own_attitude: str = choice("quaternion", "quaternion", "positive", "axes")
+    """How an agent observes its own attitude: the integrated quaternion (it enters w < 0
+    after a turn past 180°, a half spawns never start in), the quaternion with w ≥ 0
+    (`positive`: the spawns' half, with a jump where a level drone faces yaw 180°), or its body
+    x and z axes (`axes`: continuous and unique, as the opponent's attitude is observed)."""
     episode_steps: int = bounded(1250, 1, 1_000_000)
     """Time limit in control steps (1250 × 16 ms = 20 s); reaching it truncates."""
     collision_distance: float = bounded(0.25, 0.01, 5.0)

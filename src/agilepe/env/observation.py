@@ -69,7 +69,7 @@ def layout(cfg: EnvConfig) -> dict[str, slice]:
     """Named slices of the observation vector, in order."""
     parts: list[tuple[str, int]] = [
         ("own_pos", 3),
-        ("own_quat", 4),
+        ("own_attitude", ATTITUDE) if cfg.own_attitude == "axes" else ("own_quat", 4),
         ("own_vel", 3),
         ("own_commands", 4 * cfg.command_history),
     ]

@@ -293,9 +293,12 @@ class PursuitEvasion:
         state, and what a deployment runtime passes in from its estimates."""
         cfg, t = self.cfg, self._tables
         a = self.num_agents
-        if cfg.quat_sign == "positive":  # q and −q are one attitude: show the w ≥ 0 one
-            quat = jnp.where(quat[..., :1] < 0, -quat, quat)
-        parts = [pos, quat, vel, commands.reshape(a, -1)]
+        own = quat
+        if cfg.own_attitude == "positive":  # q and −q are one attitude: show the w ≥ 0 one
+            own = jnp.where(quat[..., :1] < 0, -quat, quat)
+        elif cfg.own_attitude == "axes":
+            own = observation.body_axes(quat)
+        parts = [pos, own, vel, commands.reshape(a, -1)]
         present = t["opp_ok"].astype(jnp.float32)
         for o in range(cfg.max_opponents):
             parts += [

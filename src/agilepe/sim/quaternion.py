@@ -57,6 +57,33 @@ def to_matrix(q: Array) -> Array:
     )
 
 
+def from_axes(x_axis: Array, z_axis: Array) -> Array:
+    """Unit quaternion (…, 4) with w ≥ 0 of the attitude whose body x and z axes (…, 3) are given.
+
+    The inverse of :func:`to_matrix`'s columns 0 and 2, by the largest of the four candidate
+    components (Shepperd's method), so no branch divides by a value near zero.
+    """
+    y_axis = jnp.cross(z_axis, x_axis)
+    r00, r10, r20 = (x_axis[..., i] for i in range(3))
+    r01, r11, r21 = (y_axis[..., i] for i in range(3))
+    r02, r12, r22 = (z_axis[..., i] for i in range(3))
+    trace = r00 + r11 + r22
+    candidates = [
+        jnp.stack([1 + trace, r21 - r12, r02 - r20, r10 - r01], -1),
+        jnp.stack([r21 - r12, 1 + r00 - r11 - r22, r01 + r10, r02 + r20], -1),
+        jnp.stack([r02 - r20, r01 + r10, 1 - r00 + r11 - r22, r12 + r21], -1),
+        jnp.stack([r10 - r01, r02 + r20, r12 + r21, 1 - r00 - r11 + r22], -1),
+    ]
+    pivots = [trace, r00, r11, r22]
+    # Selects, not an indexed read: under vmap a gather is a slow pass of its own on a CPU.
+    q, top = candidates[0], pivots[0]
+    for c, p in zip(candidates[1:], pivots[1:]):
+        q = jnp.where((p > top)[..., None], c, q)
+        top = jnp.maximum(p, top)
+    q = normalize(q)
+    return jnp.where(q[..., :1] < 0, -q, q)
+
+
 def from_axis_angle(axis: Array, angle: Array) -> Array:
     """Quaternion rotating by `angle` (rad) about the unit `axis` (…, 3)."""
     half = 0.5 * jnp.asarray(angle)[..., None]
