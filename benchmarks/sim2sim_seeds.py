@@ -38,14 +38,14 @@ def pool(variants: dict[str, list[dict]]) -> list[dict]:
     rows = []
     for variant, runs in variants.items():
         cells = defaultdict(list)
-        for seed_index, run in enumerate(runs):
+        for run in runs:  # one file per seed
             for m in run["matches"]:
                 for role in m["learned"]:
-                    cells[(role, _opponent(m, role))].append((seed_index, m))
-        for (role, opp), entries in cells.items():
+                    cells[(role, _opponent(m, role))].append(m)
+        for (role, opp), matches in cells.items():
             gaps, paired, train_fov, mj_fov = [], [], [], []
             mj_out = train_out = episodes = 0
-            for _, m in entries:
+            for m in matches:
                 t = np.asarray(m["per_episode"]["training_sim"]["in_fov_rate"], float)
                 j = np.asarray(m["per_episode"]["mujoco"]["in_fov_rate"], float)
                 d = SIGN[role] * (t - j)
@@ -62,7 +62,7 @@ def pool(variants: dict[str, list[dict]]) -> list[dict]:
                     "variant": variant,
                     "role": role,
                     "opponent": opp,
-                    "seeds": len(entries),
+                    "seeds": len(matches),
                     "episodes": episodes,
                     "training_in_fov": train_fov,
                     "mujoco_in_fov": mj_fov,

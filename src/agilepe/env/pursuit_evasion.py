@@ -295,7 +295,7 @@ class PursuitEvasion:
         a = self.num_agents
         own = quat
         if cfg.own_attitude == "positive":  # q and −q are one attitude: show the w ≥ 0 one
-            own = jnp.where(quat[..., :1] < 0, -quat, quat)
+            own = Q.positive(quat)
         elif cfg.own_attitude == "axes":
             own = observation.body_axes(quat)
         parts = [pos, own, vel, commands.reshape(a, -1)]

@@ -57,6 +57,11 @@ def to_matrix(q: Array) -> Array:
     )
 
 
+def positive(q: Array) -> Array:
+    """q or −q (one attitude), whichever has w ≥ 0: the short way round for a relative one."""
+    return jnp.where(q[..., :1] < 0, -q, q)
+
+
 def from_axes(x_axis: Array, z_axis: Array) -> Array:
     """Unit quaternion (…, 4) with w ≥ 0 of the attitude whose body x and z axes (…, 3) are given.
 
@@ -80,8 +85,7 @@ def from_axes(x_axis: Array, z_axis: Array) -> Array:
     for c, p in zip(candidates[1:], pivots[1:]):
         q = jnp.where((p > top)[..., None], c, q)
         top = jnp.maximum(p, top)
-    q = normalize(q)
-    return jnp.where(q[..., :1] < 0, -q, q)
+    return positive(normalize(q))
 
 
 def from_axis_angle(axis: Array, angle: Array) -> Array:
