@@ -83,6 +83,38 @@ def test_the_own_attitude_is_observed_in_the_configured_form(env, form):
     np.testing.assert_allclose(seen, want, atol=1e-7)
 
 
+def test_the_heading_frame_turns_every_vector_by_the_own_yaw():
+    """A pursuer at (1, 0) facing world +y, moving forward, sees the evader 2 m ahead of it
+    (facing back) as straight ahead; its walls are 3 m ahead and behind, 4 m left, 2 m right."""
+    cfg = EnvConfig(num_obstacles=0, obs_frame="heading")
+    e, world = PursuitEvasion(cfg), PursuitEvasion(EnvConfig(num_obstacles=0))
+    _, state = e.reset(jax.random.PRNGKey(0))
+    pos = [[1.0, 0.0, 1.5], [1.0, 2.0, 1.5]]
+    state = place(e, state, pos, yaw=[math.pi / 2, -math.pi / 2], vel=[[0, 1, 0], [0, 0, 0]])
+    state = e.advance(state, hover(e))[0]
+    obs, lay = e.observe(state), e.obs_layout
+    mine = lambda name: np.asarray(obs[0, lay[name]])
+    np.testing.assert_allclose(mine("own_pos"), [0.0, -1.0, 1.5], atol=0.03)
+    np.testing.assert_allclose(mine("own_heading"), [0.0, 1.0], atol=1e-3)
+    np.testing.assert_allclose(mine("own_vel"), [1.0, 0.0, 0.0], atol=0.05)
+    np.testing.assert_allclose(mine("own_quat"), [1.0, 0.0, 0.0, 0.0], atol=1e-3)
+    newest = mine("opp0_history")[:7]
+    np.testing.assert_allclose(newest, [2.0, 0.0, 0.0, -1.0, 0.0, 0.0, 1.0], atol=0.05)
+    np.testing.assert_allclose(mine("opp0_attitude")[:3], [-1.0, 0.0, 0.0], atol=1e-3)
+    diagonal = 3 * math.sqrt(2)  # 45° left: the +y wall comes before the −x one
+    rays = [3.0, diagonal, 4.0, diagonal, 3.0, 2 * math.sqrt(2), 2.0, 2 * math.sqrt(2)]
+    np.testing.assert_allclose(mine("walls"), rays, atol=0.05)
+    assert e.obs_dim == world.obs_dim + 2 + O.RAYS
+    # A limited script reads the world back out of it: the same view as from world axes.
+    from agilepe.control.perception import view_from_observation
+
+    framed = view_from_observation(e, obs[0])
+    plain = view_from_observation(world, world.observe(state)[0])
+    for field in ("pos", "vel", "opp_pos", "opp_vel", "opp_heading"):
+        np.testing.assert_allclose(getattr(framed, field), getattr(plain, field), atol=1e-5)
+    np.testing.assert_allclose(framed.quat, plain.quat * np.sign(plain.quat[0]), atol=1e-5)
+
+
 def test_layout_names_the_opponent_attitude_window(env):
     cfg = env.cfg
     lay = env.obs_layout

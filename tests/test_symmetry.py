@@ -55,13 +55,23 @@ def _world(state, g: int):
 
 
 @pytest.mark.parametrize(
-    "teams, obstacles, attitude",
-    [((1, 1), 2, "quaternion"), ((2, 1), 0, "quaternion"), ((1, 1), 2, "axes")],
-    ids=["1v1-obstacles", "2v1", "1v1-own-axes"],
+    "teams, obstacles, attitude, frame",
+    [
+        ((1, 1), 2, "quaternion", "world"),
+        ((2, 1), 0, "quaternion", "world"),
+        ((1, 1), 2, "axes", "world"),
+        ((1, 1), 2, "quaternion", "heading"),
+        ((2, 1), 0, "axes", "heading"),
+    ],
+    ids=["1v1-obstacles", "2v1", "1v1-own-axes", "1v1-heading-frame", "2v1-heading-axes"],
 )
-def test_every_element_maps_observations_of_a_flown_episode(teams, obstacles, attitude):
+def test_every_element_maps_observations_of_a_flown_episode(teams, obstacles, attitude, frame):
     cfg = EnvConfig(
-        num_pursuers=teams[0], num_evaders=teams[1], num_obstacles=obstacles, own_attitude=attitude
+        num_pursuers=teams[0],
+        num_evaders=teams[1],
+        num_obstacles=obstacles,
+        own_attitude=attitude,
+        obs_frame=frame,
     )
     env = PursuitEvasion(cfg)
     params = env.default_params().replace(randomization=jnp.float32(0.0))

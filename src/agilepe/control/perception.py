@@ -14,12 +14,14 @@ limited script cannot read hidden state because it never receives the environmen
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import jax
 import jax.numpy as jnp
 from flax import struct
 from jax import Array
 
-from agilepe.env.observation import ATTITUDE, ENTRY
+from agilepe.env.observation import ENTRY, turn_xy
 from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion, take
 from agilepe.sim import quaternion as Q
 
@@ -110,18 +112,25 @@ def view_from_observation(env: PursuitEvasion, obs: Array) -> View:
     """The limited view: one agent's observation row (obs_dim,) parsed by the layout."""
     lay = env.obs_layout
     cfg = env.cfg
-    pos, vel = obs[lay["own_pos"]], obs[lay["own_vel"]]
+    world = _to_world(env, obs)
+    pos, vel = world(obs[lay["own_pos"]]), world(obs[lay["own_vel"]])
     if "own_quat" in lay:
         quat = obs[lay["own_quat"]]
+        if "own_heading" in lay:  # the tilt quaternion, turned back by the heading
+            head = obs[lay["own_heading"]]
+            half = jnp.arctan2(head[1], head[0]) / 2
+            turn = jnp.stack([jnp.cos(half), 0.0 * half, 0.0 * half, jnp.sin(half)])
+            quat = Q.multiply(turn, quat)
     else:  # `own_attitude: axes`
         axes = obs[lay["own_attitude"]]
-        quat = Q.from_axes(axes[:3], axes[3:])
+        quat = Q.from_axes(world(axes[:3]), world(axes[3:]))
     rows = []
     for o in range(cfg.max_opponents):
         newest = obs[lay[f"opp{o}_history"]][:ENTRY]
-        axes = obs[lay[f"opp{o}_attitude"]][:ATTITUDE]
+        newest = jnp.concatenate([world(newest[:3]), world(newest[3:6]), newest[6:]])
+        axes = world(obs[lay[f"opp{o}_attitude"]][:3])
         present = obs[lay[f"opp{o}_present"]][0] > 0.5
-        rows.append((newest[:3], newest[3:6], (newest[6] > 0.5) & present, axes[:3]))
+        rows.append((newest[:3], newest[3:6], (newest[6] > 0.5) & present, axes))
     rel_p = jnp.stack([r[0] for r in rows])
     rel_v = jnp.stack([r[1] for r in rows])
     visible = jnp.stack([r[2] for r in rows])
@@ -165,7 +174,17 @@ def _obstacles(env: PursuitEvasion, obs: Array) -> Array:
     k = env.cfg.observed_obstacles
     if k == 0:
         return jnp.zeros((0, 5))
-    return jnp.stack([obs[env.obs_layout[f"obstacle{j}"]] for j in range(k)])
+    world = _to_world(env, obs)
+    return jnp.stack([world(obs[env.obs_layout[f"obstacle{j}"]]) for j in range(k)])
+
+
+def _to_world(env: PursuitEvasion, obs: Array) -> Callable[[Array], Array]:
+    """The map of one observation row's vectors back to world axes (the identity unless the
+    observation is in the heading frame; its (x, y) part is turned by +ψ)."""
+    if "own_heading" not in env.obs_layout:
+        return lambda v: v
+    head = obs[env.obs_layout["own_heading"]]
+    return lambda v: turn_xy(v, head[0], head[1])
 
 
 def remember(view: View, mem: Memory, dt: float) -> tuple[View, Memory]:

@@ -109,6 +109,9 @@ class EnvConfig(Validated):
     after a turn past 180°, a half spawns never start in), the quaternion with w ≥ 0
     (`positive`: the spawns' half, with a jump where a level drone faces yaw 180°), or its body
     x and z axes (`axes`: continuous and unique, as the opponent's attitude is observed)."""
+    obs_frame: str = choice("world", "world", "heading")
+    """The frame the observation's vectors are in: the world's axes (`world`), or the agent's
+    heading frame, turned with its yaw (`heading`: adds its heading and 8 wall rays)."""
     episode_steps: int = bounded(1250, 1, 1_000_000)
     """Time limit in control steps (1250 × 16 ms = 20 s); reaching it truncates."""
     collision_distance: float = bounded(0.25, 0.01, 5.0)

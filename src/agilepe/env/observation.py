@@ -19,6 +19,20 @@ Per agent, in this order (the layout below names a slice for every part):
   for each observed obstacle (the nearest first):
     obstacle{k} (5)                                [rel x, rel y, radius, height, present]
 
+With `obs_frame: heading` every vector above is instead expressed in the agent's heading frame
+(world axes turned by its yaw ψ, z up): own_pos is the position from the arena's centre, own_vel,
+the relative entries, the body axes and the obstacles' offsets are turned by −ψ, and the layout
+adds two parts:
+
+  own_heading (2)                                  [cos ψ, sin ψ]: the world heading itself
+  walls (8)                                        distances (m) to the arena's side walls
+                                                   along 8 horizontal rays at k·45° from ahead,
+                                                   counter-clockwise
+
+The own attitude is then the tilt alone (the heading-frame axes, or the yaw-free quaternion with
+w ≥ 0). The commands are body-frame, so in this frame a quarter turn of the world changes only
+own_heading: the network need not learn to turn every input by its own yaw.
+
 Relative quantities are world-frame `other − self`, and the opponent's body axes are in the same
 world-aligned frame, so the policy compares the opponent's camera axis with the line of sight
 directly (−rel pos · x_B / |rel pos| is the cosine of its view angle on the observer). Two columns
@@ -65,11 +79,52 @@ def body_axes(quat: Array) -> Array:
     )
 
 
+RAYS = 8
+"""Horizontal wall rays in the heading frame's observation, k · 360° / RAYS from ahead."""
+
+
+def heading(quat: Array) -> Array:
+    """(cos ψ, sin ψ) (…, 2) of unit quaternions (…, 4): the body x axis projected on the
+    horizontal plane, normalized ((1, 0) for a nose pointing straight up or down)."""
+    w, x, y, z = (quat[..., i] for i in range(4))
+    hx, hy = 1 - 2 * (y * y + z * z), 2 * (x * y + w * z)
+    n = jnp.sqrt(hx * hx + hy * hy)
+    ok = n > 1e-6
+    safe = jnp.where(ok, n, 1.0)
+    return jnp.stack([jnp.where(ok, hx / safe, 1.0), jnp.where(ok, hy / safe, 0.0)], -1)
+
+
+def turn_xy(v: Array, c: Array, s: Array) -> Array:
+    """v (…, ≥2) with its (x, y) part turned by the angle whose cosine and sine are c and s
+    (broadcast over v's leading axes); the other components are left as they are."""
+    x, y = v[..., :1], v[..., 1:2]
+    return jnp.concatenate([c * x - s * y, s * x + c * y, v[..., 2:]], -1)
+
+
+def wall_rays(pos: Array, head: Array, arena: tuple[float, float, float]) -> Array:
+    """(…, RAYS) distances (m) from `pos` (…, 3) to the side walls along horizontal rays at
+    k · 360° / RAYS from the heading `head` (…, 2), counter-clockwise; 0 outside the arena."""
+    angles = np.arange(RAYS) * (2 * np.pi / RAYS)
+    ca, sa = jnp.asarray(np.cos(angles)), jnp.asarray(np.sin(angles))
+    c, s = head[..., :1], head[..., 1:2]
+    ux, uy = c * ca - s * sa, s * ca + c * sa
+    far = float(np.hypot(arena[0], arena[1]))
+
+    def along(u: Array, p: Array, half: float) -> Array:
+        reach = half - jnp.sign(u) * p
+        return jnp.where(jnp.abs(u) > 1e-6, reach / jnp.maximum(jnp.abs(u), 1e-6), far)
+
+    t = jnp.minimum(along(ux, pos[..., :1], arena[0] / 2), along(uy, pos[..., 1:2], arena[1] / 2))
+    return jnp.clip(t, 0.0, far)
+
+
 def layout(cfg: EnvConfig) -> dict[str, slice]:
     """Named slices of the observation vector, in order."""
+    heading_frame = cfg.obs_frame == "heading"
     parts: list[tuple[str, int]] = [
         ("own_pos", 3),
         ("own_attitude", ATTITUDE) if cfg.own_attitude == "axes" else ("own_quat", 4),
+        *([("own_heading", 2)] if heading_frame else []),
         ("own_vel", 3),
         ("own_commands", 4 * cfg.command_history),
     ]
@@ -84,6 +139,8 @@ def layout(cfg: EnvConfig) -> dict[str, slice]:
         parts.append((f"mate{k}", 7))
     for k in range(cfg.observed_obstacles):
         parts.append((f"obstacle{k}", 5))
+    if heading_frame:
+        parts.append(("walls", RAYS))
     out, start = {}, 0
     for name, size in parts:
         out[name] = slice(start, start + size)

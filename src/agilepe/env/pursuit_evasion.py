@@ -293,12 +293,44 @@ class PursuitEvasion:
         state, and what a deployment runtime passes in from its estimates."""
         cfg, t = self.cfg, self._tables
         a = self.num_agents
+        framed = cfg.obs_frame == "heading"
+        head = observation.heading(quat)
+        c, s = head[:, :1], -head[:, 1:]  # the turn by −ψ into the heading frame
+
+        def turned(v: Array, valid: Array | None = None) -> Array:
+            """World vectors (A, …, k·3) in the frame the observation uses; masked stay masked."""
+            if not framed:
+                return v
+            shape = v.shape
+            v3 = v.reshape(a, -1, 3)
+            out = observation.turn_xy(v3, c[:, None], s[:, None]).reshape(shape)
+            return out if valid is None else jnp.where(valid, out, v)
+
         own = quat
-        if cfg.own_attitude == "positive":  # q and −q are one attitude: show the w ≥ 0 one
+        if cfg.own_attitude == "axes":
+            own = turned(observation.body_axes(quat))
+        elif framed:  # the yaw-free (tilt) quaternion: w ≥ 0 unless the drone is upside down
+            half = jnp.arctan2(head[:, 1], head[:, 0]) / 2
+            zero = jnp.zeros_like(half)
+            unturn = jnp.stack([jnp.cos(half), zero, zero, -jnp.sin(half)], -1)
+            own = Q.positive(Q.multiply(unturn, quat))
+        elif cfg.own_attitude == "positive":  # q and −q are one attitude: show the w ≥ 0 one
             own = Q.positive(quat)
-        elif cfg.own_attitude == "axes":
-            own = observation.body_axes(quat)
-        parts = [pos, own, vel, commands.reshape(a, -1)]
+        parts = [
+            turned(pos),
+            own,
+            *([head] if framed else []),
+            turned(vel),
+            commands.reshape(a, -1),
+        ]
+        if framed:
+            h = cfg.history
+            seen = history.reshape(a, cfg.max_opponents, h, observation.ENTRY)[..., -1:] > 0.5
+            entries = history.reshape(a, cfg.max_opponents, h, observation.ENTRY)
+            entries = entries.at[..., :6].set(turned(entries[..., :6], seen))
+            history = entries.reshape(history.shape)
+            axes = opp_attitude.reshape(a, cfg.max_opponents, h, observation.ATTITUDE)
+            opp_attitude = turned(axes, seen).reshape(opp_attitude.shape)
         present = t["opp_ok"].astype(jnp.float32)
         for o in range(cfg.max_opponents):
             parts += [
@@ -313,13 +345,15 @@ class PursuitEvasion:
                 [take(pos, mate) - pos[:, None], take(vel, mate) - vel[:, None]], -1
             )
             ok = t["mate_ok"][..., None]
-            parts.append(
-                jnp.concatenate([jnp.where(ok, rel, 0.0), ok.astype(jnp.float32)], -1).reshape(
-                    a, -1
-                )
-            )
+            rel = turned(jnp.where(ok, rel, 0.0))
+            parts.append(jnp.concatenate([rel, ok.astype(jnp.float32)], -1).reshape(a, -1))
         if cfg.observed_obstacles > 0:
-            parts.append(self._nearest_obstacles(pos, obstacles).reshape(a, -1))
+            rows = self._nearest_obstacles(pos, obstacles)
+            if framed:
+                rows = observation.turn_xy(rows, c[:, None], s[:, None])
+            parts.append(rows.reshape(a, -1))
+        if framed:
+            parts.append(observation.wall_rays(pos, head, cfg.arena))
         return jnp.concatenate(parts, axis=-1)
 
     def _nearest_obstacles(self, pos: Array, cyl: Array) -> Array:

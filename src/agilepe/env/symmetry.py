@@ -8,7 +8,9 @@ g is odd, then turn by (g // 2) quarter turns".
 On an observation every world-frame vector (own position and velocity; each opponent's
 relative position, velocity and body axes; teammates; obstacles) has its (x, y) part
 reflected and turned, and the own attitude quaternion is mapped as the attitude it codes;
-entries masked out (not visible, absent) keep their mask. On an action
+entries masked out (not visible, absent) keep their mask. In the heading frame
+(`obs_frame: heading`) the vectors turn with the drone, so a turn acts on the own heading alone,
+and a reflection mirrors every vector and the order of the wall rays. On an action
 the thrust and the pitch rate are unchanged, and a reflection flips the roll and yaw rates:
 angular velocity is a pseudovector, so the mirror image of ω_B is −M ω_B with
 M = diag(1, −1, 1). A quarter turn leaves body-frame commands as they are.
@@ -49,6 +51,8 @@ def _columns(cfg: EnvConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nda
         xs.extend(start + 3 * i for i in range(count))
         flags.extend([flag] * count)
 
+    if "own_heading" in lay:  # listed first: the one pair a turn acts on in the heading frame
+        vectors(lay["own_heading"].start, 1)
     vectors(lay["own_pos"].start, 1)
     if "own_attitude" in lay:
         vectors(lay["own_attitude"].start, 2)
@@ -84,14 +88,24 @@ def _turn(x: Array, y: Array, g: Array) -> tuple[Array, Array]:
 def transform_observation(obs: Array, g: Array, cfg: EnvConfig) -> Array:
     """Observations (n, obs_dim) as seen in the world transformed by elements g (n,)."""
     xc, yc, flag, flips = _columns(cfg)
+    lay = layout(cfg)
     g = jnp.asarray(g)[:, None]
+    # In the heading frame a turn of the world turns the heading and nothing else (every
+    # vector turns with it); a reflection still mirrors every vector.
+    framed = "own_heading" in lay
+    per_pair = jnp.where(np.arange(len(xc)) == 0, g, g % 2) if framed else g
     x, y = obs[:, xc], obs[:, yc]
-    tx, ty = _turn(x, y, g)
+    tx, ty = _turn(x, y, per_pair)
     valid = jnp.where(flag >= 0, obs[:, np.maximum(flag, 0)] > 0.5, True)
     out = obs.at[:, xc].set(jnp.where(valid, tx, x)).at[:, yc].set(jnp.where(valid, ty, y))
-    own_quat = layout(cfg).get("own_quat")
+    own_quat = lay.get("own_quat")
     if own_quat is not None:
-        out = out.at[:, own_quat].set(transform_quaternion(obs[:, own_quat], g[:, 0]))
+        turn = g[:, 0] % 2 if framed else g[:, 0]
+        out = out.at[:, own_quat].set(transform_quaternion(obs[:, own_quat], turn))
+    if framed:  # a mirror sends the ray at +k·45° to the one at −k·45°
+        walls = np.arange(lay["walls"].start, lay["walls"].stop)
+        mirrored = walls[(-np.arange(len(walls))) % len(walls)]
+        out = out.at[:, walls].set(jnp.where(g % 2 == 1, obs[:, mirrored], obs[:, walls]))
     return out.at[:, flips].set(jnp.where(g % 2 == 1, -obs[:, flips], obs[:, flips]))
 
 
