@@ -103,3 +103,16 @@ def test_command_limits_keep_their_defaults_and_name_their_px4_parameter():
         ("thrust_max", "MPC_THR_HOVER"),
     ):
         assert param in docs[name], name
+
+
+def test_a_config_stored_before_the_heading_frame_loads_in_world_axes():
+    """A complete env mapping written before `obs_frame` existed (a checkpoint's) is the
+    world-frame one it was trained with; a partial one (a user's file) takes the default."""
+    from agilepe.config import to_dict
+    from agilepe.env.config import EnvConfig
+
+    old = to_dict(EnvConfig())
+    del old["obs_frame"], old["own_attitude"]
+    assert from_dict(EnvConfig, old).obs_frame == "world"
+    assert from_dict(EnvConfig, {"arena": [8.0, 8.0, 3.0]}).obs_frame == "heading"
+    assert from_dict(EnvConfig, to_dict(EnvConfig())).obs_frame == "heading"

@@ -35,7 +35,7 @@ def test_flight_logs_hold_every_tick(lockstep_demo):
     t = policy[0]
     for key in ("obs", "action", "ctbr", "thrust_px4", "rates_frd", "pos", "vel", "quat"):
         assert key in t
-    assert len(t["obs"]) == 99 and len(t["ctbr"]) == 4  # obs_dim of the default 1v1 env
+    assert len(t["obs"]) == 109 and len(t["ctbr"]) == 4  # obs_dim of the default 1v1 env
     # Timestamps increase by one control period in lockstep.
     dt = np.diff([x["t"] for x in policy])
     assert np.allclose(dt, 0.016, atol=1e-6)

@@ -40,7 +40,9 @@ def hover(env):
 
 @pytest.fixture(scope="module")
 def env():
-    return PursuitEvasion(EnvConfig(num_obstacles=3))
+    """World axes, so observed entries compare with the state as they are (the heading frame,
+    the default, has its own test)."""
+    return PursuitEvasion(EnvConfig(num_obstacles=3, obs_frame="world"))
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +89,7 @@ def test_the_heading_frame_turns_every_vector_by_the_own_yaw():
     """A pursuer at (1, 0) facing world +y, moving forward, sees the evader 2 m ahead of it
     (facing back) as straight ahead; its walls are 3 m ahead and behind, 4 m left, 2 m right."""
     cfg = EnvConfig(num_obstacles=0, obs_frame="heading")
-    e, world = PursuitEvasion(cfg), PursuitEvasion(EnvConfig(num_obstacles=0))
+    e, world = PursuitEvasion(cfg), PursuitEvasion(EnvConfig(num_obstacles=0, obs_frame="world"))
     _, state = e.reset(jax.random.PRNGKey(0))
     pos = [[1.0, 0.0, 1.5], [1.0, 2.0, 1.5]]
     state = place(e, state, pos, yaw=[math.pi / 2, -math.pi / 2], vel=[[0, 1, 0], [0, 0, 0]])
@@ -127,7 +129,7 @@ def test_layout_names_the_opponent_attitude_window(env):
 def test_opponent_attitude_is_seen_or_masked_exactly():
     """Hand-made scenes: seen, outside the cone, occluded; the slice holds the opponent's true
     body axes (world frame, like the relative position) or exactly the mask value."""
-    cfg = EnvConfig(num_obstacles=1, mask_value=-3.0)
+    cfg = EnvConfig(num_obstacles=1, mask_value=-3.0, obs_frame="world")
     env = PursuitEvasion(cfg)
     _, state = env.reset(jax.random.PRNGKey(21))
     far = jnp.array([[10.0, 10.0, 0.01, 0.1]])  # a cylinder outside the arena, blocks nothing
@@ -441,7 +443,10 @@ def test_batch_step_resets_exactly_the_finished_arenas(max_resets):
     )
     assert np.all(np.asarray(new.t)[~keep] == 0) and np.all(np.asarray(new.t)[keep] == 1)
     assert not np.any(np.asarray(jax.vmap(lambda p: arena_oob(p, env))(new.drones.pos)))
-    np.testing.assert_allclose(np.asarray(obs), np.asarray(jax.vmap(env.observe)(new)))
+    # rtol: the two programs fuse the wall rays' divisions differently (a few ulp apart).
+    np.testing.assert_allclose(
+        np.asarray(obs), np.asarray(jax.vmap(env.observe)(new)), rtol=1e-6, atol=1e-6
+    )
     # Fresh episodes differ from one another.
     fresh = np.asarray(new.drones.pos)[~keep]
     assert len({tuple(np.round(p.ravel(), 4)) for p in fresh}) == len(fresh)
@@ -476,7 +481,7 @@ def test_spawn_scale_is_a_runtime_value():
 def test_spawn_speed_is_a_runtime_value_with_uniform_directions():
     """spawn_speed 0 starts at rest; 3 m/s gives speeds uniform in [0, 3] in directions
     spread over the whole sphere, the same positions and headings, and no recompile."""
-    env = PursuitEvasion(EnvConfig())
+    env = PursuitEvasion(EnvConfig(obs_frame="world"))  # the observed velocity is the state's
     reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
     keys = jax.random.split(jax.random.PRNGKey(5), 2048)
     _, rest = reset(keys, env.default_params())

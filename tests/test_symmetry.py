@@ -128,6 +128,6 @@ def test_the_learner_draws_from_the_configured_group(group, turns):
     learner = RoleLearner(env, "pursuer", NetworkConfig(), ppo)
     obs = jax.random.normal(jax.random.PRNGKey(0), (512, env.obs_dim))
     out, _ = learner._symmetry(obs, jnp.zeros((512, 4)), jax.random.PRNGKey(1))
-    x = env.obs_layout["own_pos"].start
+    x = env.obs_layout["own_heading"].start
     moved_x = ~np.isclose(np.asarray(out[:, x]), np.asarray(obs[:, x]))
-    assert moved_x.any() == turns  # only a turn (or the x mirror) moves own x
+    assert moved_x.any() == turns  # only a turn moves cos ψ (the mirror flips sin ψ)

@@ -189,6 +189,9 @@ def from_dict(cls: type[C], data: dict, prefix: str = "") -> C:
     unknown = sorted(set(data) - names, key=str)
     if unknown:
         raise _unknown(prefix, str(unknown[0]), names)
+    added = getattr(cls, "STORED_BEFORE", {})
+    if added and names - set(added) <= set(data):  # a complete mapping written before them
+        data = {**added, **data}
     hints = typing.get_type_hints(cls)
     kwargs = {k: _coerce(prefix + k, v, hints[k]) for k, v in data.items()}
     try:

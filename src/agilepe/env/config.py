@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 from agilepe.config import ConfigError, Validated, bounded, choice, nested
 from agilepe.sim.config import SimConfig
@@ -70,6 +71,10 @@ class RewardConfig(Validated):
 class EnvConfig(Validated):
     """The arena, the teams, perception, episode limits and reward."""
 
+    STORED_BEFORE: ClassVar[dict[str, str]] = {"own_attitude": "quaternion", "obs_frame": "world"}
+    """Fields added since configs were first stored, each with the value that a complete
+    stored config without it (a checkpoint's, a run's config.yaml) was trained with."""
+
     sim: SimConfig = nested(SimConfig)
     """Flight dynamics, actuator and domain randomization."""
     num_pursuers: int = bounded(1, 1, 8)
@@ -108,10 +113,12 @@ class EnvConfig(Validated):
     """How an agent observes its own attitude: the integrated quaternion (it enters w < 0
     after a turn past 180°, a half spawns never start in), the quaternion with w ≥ 0
     (`positive`: the spawns' half, with a jump where a level drone faces yaw 180°), or its body
-    x and z axes (`axes`: continuous and unique, as the opponent's attitude is observed)."""
-    obs_frame: str = choice("world", "world", "heading")
-    """The frame the observation's vectors are in: the world's axes (`world`), or the agent's
-    heading frame, turned with its yaw (`heading`: adds its heading and 8 wall rays)."""
+    x and z axes (`axes`: continuous and unique, as the opponent's attitude is observed). In the
+    heading frame the first two are both the yaw-free tilt quaternion, and the axes are turned
+    with the heading."""
+    obs_frame: str = choice("heading", "world", "heading")
+    """The frame the observation's vectors are in: the agent's heading frame, turned with its
+    yaw (`heading`: adds the heading and 8 wall rays), or the world's axes (`world`)."""
     episode_steps: int = bounded(1250, 1, 1_000_000)
     """Time limit in control steps (1250 × 16 ms = 20 s); reaching it truncates."""
     collision_distance: float = bounded(0.25, 0.01, 5.0)

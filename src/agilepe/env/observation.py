@@ -2,7 +2,7 @@
 
 Per agent, in this order (the layout below names a slice for every part):
 
-  own_pos (3), own_quat (4), own_vel (3)          world frame, quaternion (w, x, y, z)
+  own_pos (3), own_quat (4), own_vel (3)          quaternion (w, x, y, z)
   own_commands (4·C)                               last C normalized CTBR actions, newest first
   for each opponent slot o (max(N, M) slots):
     opp{o}_history (7·H)                           last H steps, newest first, each
@@ -19,10 +19,11 @@ Per agent, in this order (the layout below names a slice for every part):
   for each observed obstacle (the nearest first):
     obstacle{k} (5)                                [rel x, rel y, radius, height, present]
 
-With `obs_frame: heading` every vector above is instead expressed in the agent's heading frame
-(world axes turned by its yaw ψ, z up): own_pos is the position from the arena's centre, own_vel,
-the relative entries, the body axes and the obstacles' offsets are turned by −ψ, and the layout
-adds two parts:
+The list is the `obs_frame: world` layout. By default (`obs_frame: heading`) every vector in
+it is instead expressed in the agent's heading frame (world axes turned by its yaw ψ, z up):
+own_pos is the position from the arena's centre, and own_vel, the relative entries, the body
+axes and the obstacles' offsets are turned by −ψ. That layout adds two parts, own_heading
+after the own attitude and walls at the end:
 
   own_heading (2)                                  [cos ψ, sin ψ]: the world heading itself
   walls (8)                                        distances (m) to the arena's side walls
@@ -31,15 +32,16 @@ adds two parts:
 
 The own attitude is then the tilt alone (the heading-frame axes, or the yaw-free quaternion with
 w ≥ 0). The commands are body-frame, so in this frame a quarter turn of the world changes only
-own_heading: the network need not learn to turn every input by its own yaw.
+own_heading: the network need not learn to turn every input by its own yaw (in world axes a
+pursuer's exits followed the heading it spawned with; README).
 
-Relative quantities are world-frame `other − self`, and the opponent's body axes are in the same
-world-aligned frame, so the policy compares the opponent's camera axis with the line of sight
-directly (−rel pos · x_B / |rel pos| is the cosine of its view angle on the observer). Two columns
-of the rotation matrix are a continuous attitude code (a quaternion is not: q and −q are one
-attitude) and the third column is their cross product. The attitude entry of step k shares the
-visible flag of history entry k. Opponent slot o holds evader o for a pursuer and pursuer o for
-an evader. A deployment runtime builds the same vector with the same layout.
+Relative quantities are `other − self`, and the opponent's body axes are in the same frame, so
+the policy compares the opponent's camera axis with the line of sight directly (−rel pos · x_B
+/ |rel pos| is the cosine of its view angle on the observer). Two columns of the rotation
+matrix are a continuous attitude code (a quaternion is not: q and −q are one attitude) and the
+third column is their cross product. The attitude entry of step k shares the visible flag of
+history entry k. Opponent slot o holds evader o for a pursuer and pursuer o for an evader. A
+deployment runtime builds the same vector with the same layout.
 """
 
 from __future__ import annotations
