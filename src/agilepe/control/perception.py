@@ -21,7 +21,7 @@ import jax.numpy as jnp
 from flax import struct
 from jax import Array
 
-from agilepe.env.observation import ENTRY, turn_xy
+from agilepe.env.observation import ENTRY, half_turn, turn_xy
 from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion, take
 from agilepe.sim import quaternion as Q
 
@@ -117,10 +117,7 @@ def view_from_observation(env: PursuitEvasion, obs: Array) -> View:
     if "own_quat" in lay:
         quat = obs[lay["own_quat"]]
         if "own_heading" in lay:  # the tilt quaternion, turned back by the heading
-            head = obs[lay["own_heading"]]
-            half = jnp.arctan2(head[1], head[0]) / 2
-            turn = jnp.stack([jnp.cos(half), 0.0 * half, 0.0 * half, jnp.sin(half)])
-            quat = Q.multiply(turn, quat)
+            quat = Q.multiply(half_turn(obs[lay["own_heading"]]), quat)
     else:  # `own_attitude: axes`
         axes = obs[lay["own_attitude"]]
         quat = Q.from_axes(world(axes[:3]), world(axes[3:]))

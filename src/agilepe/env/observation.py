@@ -82,7 +82,7 @@ def body_axes(quat: Array) -> Array:
 
 
 RAYS = 8
-"""Horizontal wall rays in the heading frame's observation, k · 360° / RAYS from ahead."""
+"""Horizontal wall rays in the heading frame's observation, k · 45° from ahead."""
 
 
 def heading(quat: Array) -> Array:
@@ -96,6 +96,16 @@ def heading(quat: Array) -> Array:
     return jnp.stack([jnp.where(ok, hx / safe, 1.0), jnp.where(ok, hy / safe, 0.0)], -1)
 
 
+def half_turn(head: Array) -> Array:
+    """The yaw quaternion (…, 4) of a heading (cos ψ, sin ψ) (…, 2), by the half-angle square
+    roots (w ≥ 0; the sign of its z part flips where ψ crosses 180°)."""
+    c, s = head[..., 0], head[..., 1]
+    ch = jnp.sqrt(jnp.maximum(0.5 * (1 + c), 0.0))
+    sh = jnp.where(s < 0, -1.0, 1.0) * jnp.sqrt(jnp.maximum(0.5 * (1 - c), 0.0))
+    zero = jnp.zeros_like(c)
+    return jnp.stack([ch, zero, zero, sh], -1)
+
+
 def turn_xy(v: Array, c: Array, s: Array) -> Array:
     """v (…, ≥2) with its (x, y) part turned by the angle whose cosine and sine are c and s
     (broadcast over v's leading axes); the other components are left as they are."""
@@ -106,9 +116,9 @@ def turn_xy(v: Array, c: Array, s: Array) -> Array:
 def wall_rays(pos: Array, head: Array, arena: tuple[float, float, float]) -> Array:
     """(…, RAYS) distances (m) from `pos` (…, 3) to the side walls along horizontal rays at
     k · 360° / RAYS from the heading `head` (…, 2), counter-clockwise; 0 outside the arena."""
+    c, s = head[..., :1], head[..., 1:2]
     angles = np.arange(RAYS) * (2 * np.pi / RAYS)
     ca, sa = jnp.asarray(np.cos(angles)), jnp.asarray(np.sin(angles))
-    c, s = head[..., :1], head[..., 1:2]
     ux, uy = c * ca - s * sa, s * ca + c * sa
     far = float(np.hypot(arena[0], arena[1]))
 

@@ -310,10 +310,7 @@ class PursuitEvasion:
         if cfg.own_attitude == "axes":
             own = turned(observation.body_axes(quat))
         elif framed:  # the yaw-free (tilt) quaternion: w ≥ 0 unless the drone is upside down
-            half = jnp.arctan2(head[:, 1], head[:, 0]) / 2
-            zero = jnp.zeros_like(half)
-            unturn = jnp.stack([jnp.cos(half), zero, zero, -jnp.sin(half)], -1)
-            own = Q.positive(Q.multiply(unturn, quat))
+            own = Q.positive(Q.multiply(Q.conjugate(observation.half_turn(head)), quat))
         elif cfg.own_attitude == "positive":  # q and −q are one attitude: show the w ≥ 0 one
             own = Q.positive(quat)
         parts = [
