@@ -88,8 +88,8 @@ RAYS = 8
 def heading(quat: Array) -> Array:
     """(cos ψ, sin ψ) (…, 2) of unit quaternions (…, 4): the body x axis projected on the
     horizontal plane, normalized ((1, 0) for a nose pointing straight up or down)."""
-    w, x, y, z = (quat[..., i] for i in range(4))
-    hx, hy = 1 - 2 * (y * y + z * z), 2 * (x * y + w * z)
+    forward = body_axes(quat)
+    hx, hy = forward[..., 0], forward[..., 1]
     n = jnp.sqrt(hx * hx + hy * hy)
     ok = n > 1e-6
     safe = jnp.where(ok, n, 1.0)

@@ -294,8 +294,9 @@ class PursuitEvasion:
         cfg, t = self.cfg, self._tables
         a = self.num_agents
         framed = cfg.obs_frame == "heading"
-        head = observation.heading(quat)
-        c, s = head[:, :1], -head[:, 1:]  # the turn by −ψ into the heading frame
+        if framed:
+            head = observation.heading(quat)
+            c, s = head[:, :1], -head[:, 1:]  # the turn by −ψ into the heading frame
 
         def turned(v: Array, valid: Array | None = None) -> Array:
             """World vectors (A, …, k·3) in the frame the observation uses; masked stay masked."""
@@ -322,8 +323,8 @@ class PursuitEvasion:
         ]
         if framed:
             h = cfg.history
-            seen = history.reshape(a, cfg.max_opponents, h, observation.ENTRY)[..., -1:] > 0.5
             entries = history.reshape(a, cfg.max_opponents, h, observation.ENTRY)
+            seen = entries[..., -1:] > 0.5
             entries = entries.at[..., :6].set(turned(entries[..., :6], seen))
             history = entries.reshape(history.shape)
             axes = opp_attitude.reshape(a, cfg.max_opponents, h, observation.ATTITUDE)

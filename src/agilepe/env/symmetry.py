@@ -51,7 +51,7 @@ def _columns(cfg: EnvConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nda
         xs.extend(start + 3 * i for i in range(count))
         flags.extend([flag] * count)
 
-    if "own_heading" in lay:  # listed first: the one pair a turn acts on in the heading frame
+    if "own_heading" in lay:
         vectors(lay["own_heading"].start, 1)
     vectors(lay["own_pos"].start, 1)
     if "own_attitude" in lay:
@@ -93,7 +93,7 @@ def transform_observation(obs: Array, g: Array, cfg: EnvConfig) -> Array:
     # In the heading frame a turn of the world turns the heading and nothing else (every
     # vector turns with it); a reflection still mirrors every vector.
     framed = "own_heading" in lay
-    per_pair = jnp.where(np.arange(len(xc)) == 0, g, g % 2) if framed else g
+    per_pair = jnp.where(xc == lay["own_heading"].start, g, g % 2) if framed else g
     x, y = obs[:, xc], obs[:, yc]
     tx, ty = _turn(x, y, per_pair)
     valid = jnp.where(flag >= 0, obs[:, np.maximum(flag, 0)] > 0.5, True)
