@@ -101,6 +101,12 @@ class EnvConfig(Validated):
     """Nominal FOV cone half-angle (degrees) about body +x; used by the reward and metrics."""
     detection_range: float = bounded(10.0, 0.1, 1000.0)
     """Detection range (m) of the FOV cone."""
+    dropout_rate: float = bounded(0.0, 0.0, 10.0)
+    """Rate (1/s) at which each opponent's detection starts to drop out of the observation, at
+    full randomization strength (scaled by it, so 0 at nominal evaluation; off when
+    `sim.randomization` is disabled). Reward and metrics keep the true cone."""
+    dropout_duration: tuple[float, float] = bounded((0.3, 2.0), 0.0, 30.0)
+    """Range (s) of one dropout's length, drawn uniformly."""
     history: int = bounded(5, 1, 64)
     """H: steps of opponent history in the observation."""
     command_history: int = bounded(3, 1, 16)
@@ -132,7 +138,13 @@ class EnvConfig(Validated):
 
     def check(self) -> None:
         """Cross-field rules: ordered ranges, spawns that fit the arena."""
-        for name in ("obstacle_radius", "obstacle_height", "spawn_separation", "spawn_height"):
+        for name in (
+            "obstacle_radius",
+            "obstacle_height",
+            "spawn_separation",
+            "spawn_height",
+            "dropout_duration",
+        ):
             lo, hi = getattr(self, name)
             if lo > hi:
                 raise ConfigError(f"{name} = {(lo, hi)!r} must satisfy low <= high")

@@ -30,7 +30,11 @@ from agilepe.env.roles import check_role
 from agilepe.env.visibility import cone_cosine, segment_blocked, within
 from agilepe.sim import quaternion as Q
 from agilepe.sim import randomization
+from agilepe.sim.actuator import uniforms as actuator_uniforms
 from agilepe.sim.commands import clip_action, hover_action
+
+_DROPOUT_SALT = 0x6D2B79F5
+"""Mixed into a drone's noise seed for its detection-dropout stream (one more per slot)."""
 
 
 @struct.dataclass
@@ -84,6 +88,8 @@ class EnvState:
     `history` (its entries share the history's visible flags)."""
     since_seen: Array
     """Seconds since each opponent slot was last visible (A, O)."""
+    dropout: Array
+    """Seconds each opponent slot's detection stays dropped out (A, O); 0 when detected."""
     t: Array
     """Control steps since the episode began."""
     stats: EpisodeStats
@@ -190,6 +196,7 @@ class PursuitEvasion:
                 (a, o, observation.ATTITUDE * cfg.history), cfg.mask_value, jnp.float32
             ),
             since_seen=jnp.full((a, o), observation.SINCE_SEEN_CAP),
+            dropout=jnp.zeros((a, o)),
             t=jnp.int32(0),
             stats=EpisodeStats(
                 steps=jnp.int32(0),
@@ -261,6 +268,31 @@ class PursuitEvasion:
             jnp.minimum(since_seen + self.cfg.sim.control_dt, observation.SINCE_SEEN_CAP),
         )
         return history, attitude, since
+
+    @property
+    def dropout_on(self) -> bool:
+        """Whether detections can drop out (a static switch: off, the step is unchanged)."""
+        return self.cfg.dropout_rate > 0.0 and self.cfg.sim.randomization.enabled
+
+    def _dropout(self, state: EnvState) -> Array:
+        """Each slot's remaining dropout (A, O) after this step: a running one counts down,
+        an idle one starts with probability 1 − exp(−rate·strength·dt).
+
+        Drawn from the drones' per-episode noise seeds and step counters, like the actuator
+        noise: no PRNG key through the step, and a resumed run replays it."""
+        cfg = self.cfg
+        d = state.drones
+        dt = cfg.sim.control_dt
+        p = 1.0 - jnp.exp(-cfg.dropout_rate * state.params.randomization * dt)
+        lo, hi = cfg.dropout_duration
+        slots = []
+        for o in range(cfg.max_opponents):
+            seed = d.params.seed ^ jnp.uint32(_DROPOUT_SALT + o)
+            u = actuator_uniforms(seed, d.actuator.step, (0, 1))
+            left = state.dropout[:, o]
+            start = (left <= 0.0) & (u[:, 0] < p)
+            slots.append(jnp.where(start, lo + (hi - lo) * u[:, 1], jnp.maximum(left - dt, 0.0)))
+        return jnp.stack(slots, axis=1)
 
     # ----- observation ------------------------------------------------------------------
 
@@ -425,6 +457,9 @@ class PursuitEvasion:
         pos, vel = drones.pos, drones.vel
 
         tgt, vis_obs, vis_nom = self._opponent_geometry(stepped)
+        if self.dropout_on:
+            stepped = stepped.replace(dropout=self._dropout(stepped))
+            vis_obs = vis_obs & (stepped.dropout <= 0.0)
         dist_opp = jnp.linalg.norm(tgt - pos[:, None], axis=-1)
         pe_dist = dist_opp[:n, : self.num_evaders]
         pe_seen = vis_nom[:n, : self.num_evaders]
