@@ -61,7 +61,9 @@ def exits_of(env: PursuitEvasion, result: dict, label: str, opponent: str) -> li
                 earlier = lambda s, last=last: max(last - round(s / dt), 0)
                 opp = [b for b in range(env.num_agents) if (b < n) != (a < n)]
                 rel = t["pos"][e, last, opp[0]] - p
-                seen = float(np.dot(bx, rel) / max(np.linalg.norm(rel), 1e-6)) >= cos_fov
+                cos_off = float(np.dot(bx, rel) / max(np.linalg.norm(rel), 1e-6))
+                seen = bool(cos_off >= cos_fov)
+                ahead = bx[:2] / max(float(np.linalg.norm(bx[:2])), 1e-6)
                 p05 = t["pos"][e, earlier(0.5), a]
                 gap05 = np.concatenate([p05 - lo, hi - p05])[face]
                 out.append(
@@ -77,6 +79,11 @@ def exits_of(env: PursuitEvasion, result: dict, label: str, opponent: str) -> li
                         "distance_0.5s_before": float(gap05),
                         "tilt_deg": float(np.degrees(np.arccos(np.clip(bz[2], -1, 1)))),
                         "opponent_in_cone": seen,
+                        "opponent_off_axis_deg": float(
+                            np.degrees(np.arccos(np.clip(cos_off, -1, 1)))
+                        ),
+                        "backing_speed": float(-(v[:2] @ ahead)),
+                        "face_behind": bool(face % 3 != 2 and ahead @ normal[:2] < 0.0),
                         "position": p.tolist(),
                     }
                 )
@@ -147,7 +154,11 @@ def summary(rows: list[dict], played: int) -> str:
             f"0.25 s before), tilt {med('tilt_deg'):.0f}°, {med('distance_0.5s_before'):.2f} m from "
             "the face 0.5 s before",
             f"- opponent in the leaving drone's cone at the exit: "
-            f"{100 * np.mean([r['opponent_in_cone'] for r in mine]):.0f} %",
+            f"{100 * np.mean([r['opponent_in_cone'] for r in mine]):.0f} % (median "
+            f"{med('opponent_off_axis_deg'):.0f}° off its axis)",
+            f"- the face behind the drone (a wall more than 90° from its heading): "
+            f"{100 * np.mean([r['face_behind'] for r in mine]):.0f} %; median speed backwards "
+            f"{med('backing_speed'):.2f} m/s",
         ]
     return "\n".join(lines)
 
