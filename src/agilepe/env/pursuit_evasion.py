@@ -259,9 +259,16 @@ class PursuitEvasion:
         seen = vis_obs[..., None]
         rel = jnp.where(seen, rel, self.cfg.mask_value)
         entry = jnp.concatenate([rel, seen.astype(rel.dtype)], axis=-1)
-        history = jnp.concatenate([entry, history[..., : -observation.ENTRY]], axis=-1)
         axes = jnp.where(seen, observation.body_axes(take(quat, opp)), self.cfg.mask_value)
-        attitude = jnp.concatenate([axes, opp_attitude[..., : -observation.ATTITUDE]], axis=-1)
+        if self.cfg.history_mode == "sightings":
+            history = self._moved_sightings(history, vel)
+            pushed = jnp.concatenate([entry, history[..., : -observation.ENTRY]], axis=-1)
+            history = jnp.where(seen, pushed, history)
+            turned = jnp.concatenate([axes, opp_attitude[..., : -observation.ATTITUDE]], axis=-1)
+            attitude = jnp.where(seen, turned, opp_attitude)
+        else:
+            history = jnp.concatenate([entry, history[..., : -observation.ENTRY]], axis=-1)
+            attitude = jnp.concatenate([axes, opp_attitude[..., : -observation.ATTITUDE]], axis=-1)
         since = jnp.where(
             vis_obs,
             0.0,
@@ -293,6 +300,16 @@ class PursuitEvasion:
             start = (left <= 0.0) & (u[:, 0] < p)
             slots.append(jnp.where(start, lo + (hi - lo) * u[:, 1], jnp.maximum(left - dt, 0.0)))
         return jnp.stack(slots, axis=1)
+
+    def _moved_sightings(self, history: Array, vel: Array) -> Array:
+        """Stored sightings (A, O, H·7) seen from where each drone is now: their relative
+        positions less this step's own displacement, vel·dt (the opponent taken as staying
+        where it was seen); empty entries stay as they are."""
+        a, o = history.shape[:2]
+        h = history.reshape(a, o, self.cfg.history, observation.ENTRY)
+        step = (vel * self.cfg.sim.control_dt)[:, None, None, :]
+        moved = h[..., :3] - step * h[..., 6:7]
+        return jnp.concatenate([moved, h[..., 3:]], axis=-1).reshape(history.shape)
 
     # ----- observation ------------------------------------------------------------------
 
