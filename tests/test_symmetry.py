@@ -55,23 +55,34 @@ def _world(state, g: int):
 
 
 @pytest.mark.parametrize(
-    "teams, obstacles, attitude, frame",
+    "teams, obstacles, attitude, frame, history",
     [
-        ((1, 1), 2, "quaternion", "world"),
-        ((2, 1), 0, "quaternion", "world"),
-        ((1, 1), 2, "axes", "world"),
-        ((1, 1), 2, "quaternion", "heading"),
-        ((2, 1), 0, "axes", "heading"),
+        ((1, 1), 2, "quaternion", "world", "steps"),
+        ((2, 1), 0, "quaternion", "world", "steps"),
+        ((1, 1), 2, "axes", "world", "steps"),
+        ((1, 1), 2, "quaternion", "heading", "steps"),
+        ((2, 1), 0, "axes", "heading", "steps"),
+        ((2, 1), 0, "quaternion", "heading", "sightings"),
     ],
-    ids=["1v1-obstacles", "2v1", "1v1-own-axes", "1v1-heading-frame", "2v1-heading-axes"],
+    ids=[
+        "1v1-obstacles",
+        "2v1",
+        "1v1-own-axes",
+        "1v1-heading-frame",
+        "2v1-heading-axes",
+        "2v1-heading-sightings",
+    ],
 )
-def test_every_element_maps_observations_of_a_flown_episode(teams, obstacles, attitude, frame):
+def test_every_element_maps_observations_of_a_flown_episode(
+    teams, obstacles, attitude, frame, history
+):
     cfg = EnvConfig(
         num_pursuers=teams[0],
         num_evaders=teams[1],
         num_obstacles=obstacles,
         own_attitude=attitude,
         obs_frame=frame,
+        history_mode=history,
     )
     env = PursuitEvasion(cfg)
     params = env.default_params().replace(randomization=jnp.float32(0.0))
