@@ -46,7 +46,8 @@ def test_sightings_are_kept_and_seen_from_the_drone_now():
     np.testing.assert_allclose(
         entries(blind)[0, :3], last_seen_evader - np.asarray(d.pos[0]), atol=2e-3
     )
-    assert (entries(blind)[:, 6] == 1.0).all()
+    assert (entries(blind)[:, 6] == 0.5).all()  # remembered, none seen now
+    assert entries(seen)[0, 6] == 1.0 and (entries(seen)[1:, 6] == 0.5).all()
     assert float(blind.since_seen[0, 0]) == pytest.approx(BLIND * env.cfg.sim.control_dt)
     # The older sightings moved with the drone as the newest did (each by the same shift).
     shift = entries(seen)[1:, :3] - entries(blind)[1:, :3]

@@ -23,7 +23,7 @@ def _world(state, g: int):
     vec = lambda v: S.transform_state_vectors(v, jnp.int32(g))
     hist = state.history.reshape(*state.history.shape[:2], -1, 7)
     att = state.opp_attitude.reshape(*state.opp_attitude.shape[:2], -1, 6)
-    seen = hist[..., 6:7] > 0.5
+    seen = hist[..., 6:7] > 0.0  # 0.5: a remembered sighting
     hist = jnp.concatenate(
         [
             jnp.where(seen, vec(hist[..., 0:3]), hist[..., 0:3]),

@@ -112,7 +112,8 @@ class EnvConfig(Validated):
     history_mode: str = choice("steps", "steps", "sightings")
     """What the H history entries are: the last H control steps, masked where the opponent
     was not visible (`steps`), or the last H steps it was visible, each seen from the drone's
-    current position (`sightings`: a memory of where it went, its age in `since_seen`)."""
+    current position and flagged 0.5 once older than this step (`sightings`: a memory of
+    where it went, its age in `since_seen`)."""
     command_history: int = bounded(3, 1, 16)
     """Past CTBR commands (normalized) of the agent itself in its observation."""
     observed_obstacles: int = bounded(2, 0, 16)

@@ -8,6 +8,8 @@ Per agent, in this order (the layout below names a slice for every part):
     opp{o}_history (7·H)                           last H steps, newest first, each
                                                    [rel pos (3), rel vel (3), visible flag];
                                                    rel entries = mask_value when not visible
+                                                   (`history_mode: sightings`: the last H
+                                                   sightings, flag 1 now, 0.5 remembered)
     opp{o}_attitude (6·H)                          the same H steps, newest first, each the
                                                    opponent's body axes [x_B (3), z_B (3)]:
                                                    its camera axis and its thrust axis;
@@ -56,6 +58,8 @@ SINCE_SEEN_CAP = 10.0
 """Seconds at which 'time since last seen' saturates (also its value before the first sighting)."""
 
 ENTRY = 7
+REMEMBERED = 0.5
+"""The visible flag of a `history_mode: sightings` entry seen before this step (1: this step)."""
 """Numbers per opponent history entry: rel pos (3), rel vel (3), visible flag (1)."""
 
 ATTITUDE = 6

@@ -261,7 +261,7 @@ class PursuitEvasion:
         entry = jnp.concatenate([rel, seen.astype(rel.dtype)], axis=-1)
         axes = jnp.where(seen, observation.body_axes(take(quat, opp)), self.cfg.mask_value)
         if self.cfg.history_mode == "sightings":
-            history = self._moved_sightings(history, vel)
+            history = self._aged_sightings(history, vel)
             pushed = jnp.concatenate([entry, history[..., : -observation.ENTRY]], axis=-1)
             history = jnp.where(seen, pushed, history)
             turned = jnp.concatenate([axes, opp_attitude[..., : -observation.ATTITUDE]], axis=-1)
@@ -301,15 +301,17 @@ class PursuitEvasion:
             slots.append(jnp.where(start, lo + (hi - lo) * u[:, 1], jnp.maximum(left - dt, 0.0)))
         return jnp.stack(slots, axis=1)
 
-    def _moved_sightings(self, history: Array, vel: Array) -> Array:
-        """Stored sightings (A, O, H·7) seen from where each drone is now: their relative
-        positions less this step's own displacement, vel·dt (the opponent taken as staying
-        where it was seen); empty entries stay as they are."""
+    def _aged_sightings(self, history: Array, vel: Array) -> Array:
+        """Stored sightings (A, O, H·7) one step older: seen from where each drone is now
+        (relative positions less this step's own displacement, vel·dt, the opponent taken as
+        staying where it was seen) and flagged `REMEMBERED`; empty entries stay as they are."""
         a, o = history.shape[:2]
         h = history.reshape(a, o, self.cfg.history, observation.ENTRY)
+        held = h[..., 6:7] > 0.0
         step = (vel * self.cfg.sim.control_dt)[:, None, None, :]
-        moved = h[..., :3] - step * h[..., 6:7]
-        return jnp.concatenate([moved, h[..., 3:]], axis=-1).reshape(history.shape)
+        moved = jnp.where(held, h[..., :3] - step, h[..., :3])
+        flag = jnp.where(held, observation.REMEMBERED, 0.0)
+        return jnp.concatenate([moved, h[..., 3:6], flag], axis=-1).reshape(history.shape)
 
     # ----- observation ------------------------------------------------------------------
 
@@ -373,7 +375,7 @@ class PursuitEvasion:
         if framed:
             h = cfg.history
             entries = history.reshape(a, cfg.max_opponents, h, observation.ENTRY)
-            seen = entries[..., -1:] > 0.5
+            seen = entries[..., -1:] > 0.0  # 0.5: a remembered sighting
             entries = entries.at[..., :6].set(turned(entries[..., :6], seen))
             history = entries.reshape(history.shape)
             axes = opp_attitude.reshape(a, cfg.max_opponents, h, observation.ATTITUDE)

@@ -96,7 +96,7 @@ def transform_observation(obs: Array, g: Array, cfg: EnvConfig) -> Array:
     per_pair = jnp.where(xc == lay["own_heading"].start, g, g % 2) if framed else g
     x, y = obs[:, xc], obs[:, yc]
     tx, ty = _turn(x, y, per_pair)
-    valid = jnp.where(flag >= 0, obs[:, np.maximum(flag, 0)] > 0.5, True)
+    valid = jnp.where(flag >= 0, obs[:, np.maximum(flag, 0)] > 0.0, True)  # 0.5: remembered
     out = obs.at[:, xc].set(jnp.where(valid, tx, x)).at[:, yc].set(jnp.where(valid, ty, y))
     own_quat = lay.get("own_quat")
     if own_quat is not None:
