@@ -63,3 +63,10 @@ def test_no_dropout_when_off_or_at_nominal_strength(rate, strength):
 
 def test_the_reward_keeps_the_true_cone():
     np.testing.assert_array_equal(flown(0.5, 1.0)["core"], flown(0.0, 1.0)["core"])
+
+
+def test_a_reversed_duration_range_is_refused_by_name():
+    from agilepe.config import ConfigError
+
+    with pytest.raises(ConfigError, match="dropout_duration"):
+        EnvConfig(dropout_duration=(2.0, 1.0))

@@ -58,9 +58,10 @@ SINCE_SEEN_CAP = 10.0
 """Seconds at which 'time since last seen' saturates (also its value before the first sighting)."""
 
 ENTRY = 7
+"""Numbers per opponent history entry: rel pos (3), rel vel (3), visible flag (1)."""
+
 REMEMBERED = 0.5
 """The visible flag of a `history_mode: sightings` entry seen before this step (1: this step)."""
-"""Numbers per opponent history entry: rel pos (3), rel vel (3), visible flag (1)."""
 
 ATTITUDE = 6
 """Numbers per opponent attitude entry: body x axis (3) and body z axis (3), world frame."""
