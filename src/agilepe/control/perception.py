@@ -21,7 +21,7 @@ import jax.numpy as jnp
 from flax import struct
 from jax import Array
 
-from agilepe.env.observation import ENTRY, half_turn, turn_xy
+from agilepe.env.observation import ENTRY, REMEMBERED, half_turn, turn_xy
 from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion, take
 from agilepe.sim import quaternion as Q
 
@@ -127,8 +127,8 @@ def view_from_observation(env: PursuitEvasion, obs: Array) -> View:
         newest = jnp.concatenate([world(newest[:3]), world(newest[3:6]), newest[6:]])
         axes = world(obs[lay[f"opp{o}_attitude"]][:3])
         present = obs[lay[f"opp{o}_present"]][0] > 0.5
-        # Flag 1: seen this step; a remembered sighting has REMEMBERED (0.5), none 0.
-        rows.append((newest[:3], newest[3:6], (newest[6] > 0.75) & present, axes))
+        now = newest[6] > 0.5 * (1.0 + REMEMBERED)  # 1: seen this step; a memory is below
+        rows.append((newest[:3], newest[3:6], now & present, axes))
     rel_p = jnp.stack([r[0] for r in rows])
     rel_v = jnp.stack([r[1] for r in rows])
     visible = jnp.stack([r[2] for r in rows])

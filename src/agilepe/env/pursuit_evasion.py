@@ -260,15 +260,15 @@ class PursuitEvasion:
         rel = jnp.where(seen, rel, self.cfg.mask_value)
         entry = jnp.concatenate([rel, seen.astype(rel.dtype)], axis=-1)
         axes = jnp.where(seen, observation.body_axes(take(quat, opp)), self.cfg.mask_value)
-        if self.cfg.history_mode == "sightings":
+        sightings = self.cfg.history_mode == "sightings"
+        if sightings:
             history = self._aged_sightings(history, vel)
-            pushed = jnp.concatenate([entry, history[..., : -observation.ENTRY]], axis=-1)
-            history = jnp.where(seen, pushed, history)
-            turned = jnp.concatenate([axes, opp_attitude[..., : -observation.ATTITUDE]], axis=-1)
-            attitude = jnp.where(seen, turned, opp_attitude)
-        else:
-            history = jnp.concatenate([entry, history[..., : -observation.ENTRY]], axis=-1)
-            attitude = jnp.concatenate([axes, opp_attitude[..., : -observation.ATTITUDE]], axis=-1)
+        pushed = jnp.concatenate([entry, history[..., : -observation.ENTRY]], axis=-1)
+        attitude = jnp.concatenate([axes, opp_attitude[..., : -observation.ATTITUDE]], axis=-1)
+        if sightings:  # only a sighting enters the window
+            pushed = jnp.where(seen, pushed, history)
+            attitude = jnp.where(seen, attitude, opp_attitude)
+        history = pushed
         since = jnp.where(
             vis_obs,
             0.0,
