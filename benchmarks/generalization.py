@@ -6,9 +6,11 @@ against evaders the project does not contain: does what the league learned gener
 For each league run: its warm-up policies (`iter0`) and its finals (`refined` if the league
 refined them, else the last round) play, per role, every registered script of the other role
 in both perceptions (`limited`, `omniscient`), plus opponents written here and nowhere else:
-two evaders (`external:jink`, random headings every 0.4–1.2 s at full speed; `external:flank`,
+four evaders (`external:jink`, random headings every 0.4–1.2 s at full speed; `external:flank`,
 which flies to a point behind the pursuer's camera: the paper's dash into the rear
-hemisphere) and two pursuers (`external:lead`, lead pursuit 1.4× faster than the registered
+hemisphere; `external:bob`, which climbs and dives out of the cone; `external:quarter`, which
+circles into the pursuer's rear quarter and holds it there) and two pursuers
+(`external:lead`, lead pursuit 1.4× faster than the registered
 pursuers; `external:sentry`, an omniscient turret at the arena centre), at nominal and at
 fully randomized dynamics. The best scripted pursuer's row is the baseline
 the targets compare with. Cells: the pursuer's in-FOV rate ± 95 % CI, and the share of
@@ -70,6 +72,39 @@ def flank(ctx: S.Ctx, view, mem, key, speed):
     return S.fly_velocity(ctx, view, mem, v, speed, S.watch_heading(view, mem, threat, known))
 
 
+def bob(ctx: S.Ctx, view, mem, key, speed):
+    """Dodge the camera vertically: climb and dive between the safe box's floor and ceiling,
+    switching every 0.6–1.4 s, while sliding away from the pursuer at half speed."""
+    lo, hi = S.safe_box(ctx.env)
+    due = mem.timer >= mem.waypoint[2]
+    z = jnp.where(mem.waypoint[0] < 0.5 * (lo[2] + hi[2]), hi[2], lo[2])
+    fresh = jnp.array([z, 0.0, mem.timer + 0.6 + jax.random.uniform(key, (), maxval=0.8)])
+    wp = jnp.where(due, fresh, mem.waypoint)
+    threat, _, _, known = nearest_opponent(view)
+    flat = jnp.array([1.0, 1.0, 0.0])
+    away = 0.5 * speed * unit((view.pos - threat) * flat) - 0.3 * view.pos * flat
+    v = jnp.where(known, away, jnp.zeros(3)) + jnp.array([0.0, 0.0, 3.0 * (wp[0] - view.pos[2])])
+    return S.fly_velocity(
+        ctx, view, mem.replace(waypoint=wp), v, speed, S.watch_heading(view, mem, threat, known)
+    )
+
+
+def quarter(ctx: S.Ctx, view, mem, key, speed):
+    """Circle the pursuer into its rear quarter: 150° off its camera axis on the side the
+    evader is already on, 1.5 m off, at its height, matching its velocity and watching it."""
+    threat, t_vel, p_heading, known = nearest_opponent(view)
+    flat = jnp.array([1.0, 1.0, 0.0])
+    axis = unit(p_heading * flat)
+    rel = (view.pos - threat) * flat
+    side = jnp.where(axis[0] * rel[1] - axis[1] * rel[0] >= 0.0, 1.0, -1.0)
+    c, s = jnp.cos(side * 2.6), jnp.sin(side * 2.6)  # 2.6 rad: about 150°
+    spot = jnp.array([c * axis[0] - s * axis[1], s * axis[0] + c * axis[1], 0.0])
+    target = (threat + 1.5 * spot).at[2].set(threat[2])
+    v = S.goto_velocity(ctx, view, target, t_vel * flat)
+    v = jnp.where(known, v, S.goto_velocity(ctx, view, mem.home, jnp.zeros(3)))
+    return S.fly_velocity(ctx, view, mem, v, speed, S.watch_heading(view, mem, threat, known))
+
+
 def lead(ctx: S.Ctx, view, mem, key, speed):
     """Lead pursuit at 1.4× the registered pursuers' speed: fly at where the target will be
     after the time to go (up to 1 s), hold the standoff, camera on the target."""
@@ -112,6 +147,8 @@ class External(ScriptedPolicy):
 EXTERNAL_EVADERS = (
     External("jink", "evader", "limited", fn=jink),
     External("flank", "evader", "omniscient", fn=flank),
+    External("bob", "evader", "limited", fn=bob),
+    External("quarter", "evader", "limited", fn=quarter),
 )
 EXTERNAL_PURSUERS = (
     External("lead", "pursuer", "limited", fn=lead),

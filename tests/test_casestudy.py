@@ -18,6 +18,7 @@ from agilepe.eval import tactics
 from agilepe.eval.casestudy import LEARNED, final_policies, pairings
 from agilepe.policies import normalize as N
 from agilepe.policies import resolve
+from agilepe.policies.scripted import names as script_names
 from agilepe.policies.networks import init_actor
 from agilepe.rl import checkpoint as C
 from agilepe.rl.config_train import load_config
@@ -95,7 +96,7 @@ def test_pairings_cover_each_learned_role_and_the_baseline():
     ]  # fmt: skip
     assert pairings({"evader": 0}, ["scripted:tracker"], []) == [("scripted:tracker", LEARNED)]
     alone = pairings({"pursuer": 0})  # every scripted evader, each also against the baseline
-    assert len(alone) == 12 and (LEARNED, "scripted:spin") in alone
+    assert len(alone) == 2 * len(script_names("evader")) and (LEARNED, "scripted:spin") in alone
     assert ("scripted:pn", "scripted:hover") in alone
     roles = {resolve(s).role for pair in alone for s in pair if s != LEARNED}
     assert roles == {"pursuer", "evader"}  # every scripted name resolves

@@ -1,0 +1,67 @@
+"""The outside opponents of benchmarks/generalization.py do what their docstrings say."""
+
+import importlib
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from agilepe.env import EnvConfig, PursuitEvasion
+from agilepe.eval.match import play
+from agilepe.policies.scripted import ScriptedPolicy, resolve
+
+
+@pytest.fixture
+def gen(monkeypatch):
+    """benchmarks/generalization.py as a module."""
+    monkeypatch.syspath_prepend(str(Path(__file__).parent.parent / "benchmarks"))
+    return importlib.import_module("generalization")
+
+
+def test_bob_climbs_and_dives_inside_the_arena(gen):
+    """Against `pn`, `external:bob` swings through most of the safe box's 1.4 m of height
+    every few seconds and never leaves; `flee` keeps near its cruise height (can fail)."""
+    env = PursuitEvasion(EnvConfig())
+    bob = next(e for e in gen.EXTERNAL_EVADERS if e.name == "bob")
+    t = int(4.0 / env.cfg.sim.control_dt)
+
+    def swing(evader):
+        r = play(env, resolve("scripted:pn"), evader, jax.random.PRNGKey(2), 8, record=8)
+        z = r["trajectory"]["pos"][:, :t, 1, 2]
+        return r, z.max(axis=1) - z.min(axis=1)
+
+    r, span = swing(bob)
+    assert not np.any(r["evader_oob"] | r["pursuer_oob"])
+    assert np.all(span > 1.0), span
+    _, span_flee = swing(resolve("scripted:flee"))
+    assert np.all(span_flee < 0.8), span_flee
+
+
+def _camera_bearing(traj, t):
+    """Range (m) and angle (deg) of the evader off the pursuer's camera axis, horizontally."""
+    w, x, y, z = np.moveaxis(traj["quat"][:, t, 0], -1, 0)
+    axis = np.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z)], axis=-1)
+    rel = traj["pos"][:, t, 1, :2] - traj["pos"][:, t, 0, :2]
+    cos = np.sum(axis * rel, -1) / (np.linalg.norm(axis, axis=-1) * np.linalg.norm(rel, axis=-1))
+    return np.linalg.norm(rel, axis=-1), np.degrees(np.arccos(np.clip(cos, -1, 1)))
+
+
+def test_quarter_settles_in_a_still_pursuers_rear_quarter(gen):
+    """Against a pursuer hovering on its spawn heading, `external:quarter` ends about 150° off
+    the camera axis, 1.5 m away; `flee` does not (the test can fail)."""
+    env = PursuitEvasion(EnvConfig())
+    quarter = next(e for e in gen.EXTERNAL_EVADERS if e.name == "quarter")
+    still = ScriptedPolicy("hover", "pursuer", "omniscient")
+    t = int(6.0 / env.cfg.sim.control_dt)
+
+    def settled(evader):
+        r = play(env, still, evader, jax.random.PRNGKey(5), 16, record=16)
+        dist, angle = _camera_bearing(r["trajectory"], t)
+        return r, (np.abs(angle - 150.0) < 20.0) & (np.abs(dist - 1.5) < 0.4)
+
+    r, ok = settled(quarter)
+    assert not np.any(r["evader_oob"] | r["pursuer_oob"])
+    assert np.mean(ok) >= 0.75, ok
+    _, ok_flee = settled(resolve("scripted:flee"))
+    assert np.mean(ok_flee) < 0.25, ok_flee
