@@ -18,8 +18,8 @@ from agilepe.eval import tactics
 from agilepe.eval.casestudy import LEARNED, final_policies, pairings
 from agilepe.policies import normalize as N
 from agilepe.policies import resolve
-from agilepe.policies.scripted import names as script_names
 from agilepe.policies.networks import init_actor
+from agilepe.policies.scripted import names as script_names
 from agilepe.rl import checkpoint as C
 from agilepe.rl.config_train import load_config
 from agilepe.rl.run import CONFIG_FILE, FORMAT
