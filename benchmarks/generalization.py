@@ -74,7 +74,8 @@ def flank(ctx: S.Ctx, view, mem, key, speed):
 
 def bob(ctx: S.Ctx, view, mem, key, speed):
     """Dodge the camera vertically: climb and dive between the safe box's floor and ceiling,
-    switching every 0.6–1.4 s, while sliding away from the pursuer at half speed."""
+    switching every 0.6–1.4 s, while sliding away from the pursuer at half speed (pulled
+    towards the arena's centre so it does not pin itself to a wall)."""
     lo, hi = S.safe_box(ctx.env)
     due = mem.timer >= mem.waypoint[2]
     z = jnp.where(mem.waypoint[0] < 0.5 * (lo[2] + hi[2]), hi[2], lo[2])
