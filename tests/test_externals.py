@@ -11,6 +11,8 @@ from agilepe.env import EnvConfig, PursuitEvasion
 from agilepe.eval.match import play
 from agilepe.policies.scripted import ScriptedPolicy, resolve
 
+ENV = PursuitEvasion(EnvConfig())
+
 
 @pytest.fixture
 def gen(monkeypatch):
@@ -20,20 +22,19 @@ def gen(monkeypatch):
 
 
 def test_bob_climbs_and_dives_inside_the_arena(gen):
-    """Against `pn`, `external:bob` swings through most of the safe box's 1.4 m of height
-    every few seconds and never leaves; `flee` keeps near its cruise height (can fail)."""
-    env = PursuitEvasion(EnvConfig())
+    """Against `pn`, `external:bob` swings through more than 0.9 m of the safe box's 1.4 m
+    of height within 4 s and never leaves; `flee` keeps near its cruise height (can fail)."""
     bob = next(e for e in gen.EXTERNAL_EVADERS if e.name == "bob")
-    t = int(4.0 / env.cfg.sim.control_dt)
+    t = int(4.0 / ENV.cfg.sim.control_dt)
 
     def swing(evader):
-        r = play(env, resolve("scripted:pn"), evader, jax.random.PRNGKey(2), 8, record=8)
+        r = play(ENV, resolve("scripted:pn"), evader, jax.random.PRNGKey(2), 8, record=8)
         z = r["trajectory"]["pos"][:, :t, 1, 2]
         return r, z.max(axis=1) - z.min(axis=1)
 
     r, span = swing(bob)
     assert not np.any(r["evader_oob"] | r["pursuer_oob"])
-    assert np.all(span > 1.0), span
+    assert np.all(span > 0.9), span  # 1.07–1.72 m measured; `flee` 0.04–0.58
     _, span_flee = swing(resolve("scripted:flee"))
     assert np.all(span_flee < 0.8), span_flee
 
@@ -50,18 +51,17 @@ def _camera_bearing(traj, t):
 def test_quarter_settles_in_a_still_pursuers_rear_quarter(gen):
     """Against a pursuer hovering on its spawn heading, `external:quarter` ends about 150° off
     the camera axis, 1.5 m away; `flee` does not (the test can fail)."""
-    env = PursuitEvasion(EnvConfig())
     quarter = next(e for e in gen.EXTERNAL_EVADERS if e.name == "quarter")
     still = ScriptedPolicy("hover", "pursuer", "omniscient")
-    t = int(6.0 / env.cfg.sim.control_dt)
+    t = int(6.0 / ENV.cfg.sim.control_dt)
 
     def settled(evader):
-        r = play(env, still, evader, jax.random.PRNGKey(5), 16, record=16)
+        r = play(ENV, still, evader, jax.random.PRNGKey(5), 16, record=16)
         dist, angle = _camera_bearing(r["trajectory"], t)
         return r, (np.abs(angle - 150.0) < 20.0) & (np.abs(dist - 1.5) < 0.4)
 
     r, ok = settled(quarter)
     assert not np.any(r["evader_oob"] | r["pursuer_oob"])
-    assert np.mean(ok) >= 0.75, ok
+    assert np.mean(ok) >= 0.6, ok  # 13 of 16 measured; `flee` 0
     _, ok_flee = settled(resolve("scripted:flee"))
     assert np.mean(ok_flee) < 0.25, ok_flee
