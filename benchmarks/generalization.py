@@ -34,11 +34,15 @@ import numpy as np
 from agilepe.control import scripted as S
 from agilepe.control.perception import nearest_opponent, unit
 from agilepe.env import PursuitEvasion, other
+from agilepe.env.observation import turn_xy
 from agilepe.eval.match import play
 from agilepe.eval.stats import mean_ci, wilson
 from agilepe.league.run import load_pools
 from agilepe.policies import PopulationPolicy, ScriptedPolicy, names, resolve
 from agilepe.policies.pool import newest_main
+
+FLAT = np.array([1.0, 1.0, 0.0], np.float32)
+"""Keeps a vector's horizontal part."""
 
 
 def jink(ctx: S.Ctx, view, mem, key, speed):
@@ -62,7 +66,7 @@ def flank(ctx: S.Ctx, view, mem, key, speed):
     i = jnp.argmin(
         jnp.where(view.opp_known, jnp.linalg.norm(view.opp_pos - view.pos, axis=-1), jnp.inf)
     )
-    axis = view.opp_heading[i] * jnp.array([1.0, 1.0, 0.0])
+    axis = view.opp_heading[i] * FLAT
     axis = axis / jnp.maximum(jnp.linalg.norm(axis), 1e-6)
     behind = view.opp_pos[i] - 1.5 * axis
     lo, hi = S.safe_box(ctx.env)
@@ -82,8 +86,7 @@ def bob(ctx: S.Ctx, view, mem, key, speed):
     fresh = jnp.array([z, 0.0, mem.timer + 0.6 + jax.random.uniform(key, (), maxval=0.8)])
     wp = jnp.where(due, fresh, mem.waypoint)
     threat, _, _, known = nearest_opponent(view)
-    flat = jnp.array([1.0, 1.0, 0.0])
-    away = 0.5 * speed * unit((view.pos - threat) * flat) - 0.3 * view.pos * flat
+    away = 0.5 * speed * unit((view.pos - threat) * FLAT) - 0.3 * view.pos * FLAT
     v = jnp.where(known, away, jnp.zeros(3)) + jnp.array([0.0, 0.0, 3.0 * (wp[0] - view.pos[2])])
     return S.fly_velocity(
         ctx, view, mem.replace(waypoint=wp), v, speed, S.watch_heading(view, mem, threat, known)
@@ -94,14 +97,12 @@ def quarter(ctx: S.Ctx, view, mem, key, speed):
     """Circle the pursuer into its rear quarter: 150° off its camera axis on the side the
     evader is already on, 1.5 m off, at its height, matching its velocity and watching it."""
     threat, t_vel, p_heading, known = nearest_opponent(view)
-    flat = jnp.array([1.0, 1.0, 0.0])
-    axis = unit(p_heading * flat)
-    rel = (view.pos - threat) * flat
+    axis = unit(p_heading * FLAT)
+    rel = (view.pos - threat) * FLAT
     side = jnp.where(axis[0] * rel[1] - axis[1] * rel[0] >= 0.0, 1.0, -1.0)
-    c, s = jnp.cos(side * 2.6), jnp.sin(side * 2.6)  # 2.6 rad: about 150°
-    spot = jnp.array([c * axis[0] - s * axis[1], s * axis[0] + c * axis[1], 0.0])
+    spot = turn_xy(axis, jnp.cos(side * 2.6), jnp.sin(side * 2.6))  # 2.6 rad: about 150°
     target = (threat + 1.5 * spot).at[2].set(threat[2])
-    v = S.goto_velocity(ctx, view, target, t_vel * flat)
+    v = S.goto_velocity(ctx, view, target, t_vel * FLAT)
     v = jnp.where(known, v, S.goto_velocity(ctx, view, mem.home, jnp.zeros(3)))
     return S.fly_velocity(ctx, view, mem, v, speed, S.watch_heading(view, mem, threat, known))
 

@@ -1,9 +1,11 @@
 """Shared test fixtures."""
 
 import atexit
+import importlib
 import os
 import shutil
 import tempfile
+from pathlib import Path
 
 import pytest
 
@@ -34,6 +36,13 @@ def nominal_cfg() -> SimConfig:
     return SimConfig(
         actuator=ActuatorConfig(enabled=False), randomization=RandomizationConfig(enabled=False)
     )
+
+
+@pytest.fixture
+def benchmark(monkeypatch):
+    """`benchmark("exits")`: benchmarks/exits.py as a module, its siblings importable too."""
+    monkeypatch.syspath_prepend(str(Path(__file__).parent.parent / "benchmarks"))
+    return importlib.import_module
 
 
 @pytest.fixture(autouse=True, scope="module")

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from agilepe.config import ConfigError
 from agilepe.env import PursuitEvasion
 from agilepe.env.config import EnvConfig
 from agilepe.sim.commands import hover_action
@@ -66,7 +67,5 @@ def test_the_reward_keeps_the_true_cone():
 
 
 def test_a_reversed_duration_range_is_refused_by_name():
-    from agilepe.config import ConfigError
-
     with pytest.raises(ConfigError, match="dropout_duration"):
         EnvConfig(dropout_duration=(2.0, 1.0))

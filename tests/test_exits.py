@@ -1,8 +1,5 @@
 """benchmarks/exits.py on hand-made trajectories: which face, and whether the drone backed out."""
 
-import importlib
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -11,10 +8,9 @@ from agilepe.env.config import EnvConfig
 
 
 @pytest.fixture
-def exits(monkeypatch):
-    """benchmarks/exits.py as a module (its sibling generalization.py on the path)."""
-    monkeypatch.syspath_prepend(str(Path(__file__).parent.parent / "benchmarks"))
-    return importlib.import_module("exits")
+def exits(benchmark):
+    """benchmarks/exits.py as a module."""
+    return benchmark("exits")
 
 
 @pytest.mark.parametrize("yaw, behind", [(np.pi, True), (0.0, False)])

@@ -1,13 +1,11 @@
 """The outside opponents of benchmarks/generalization.py do what their docstrings say."""
 
-import importlib
-from pathlib import Path
-
 import jax
 import numpy as np
 import pytest
 
 from agilepe.env import EnvConfig, PursuitEvasion
+from agilepe.env.observation import heading
 from agilepe.eval.match import play
 from agilepe.policies.scripted import ScriptedPolicy, resolve
 
@@ -15,10 +13,9 @@ ENV = PursuitEvasion(EnvConfig())
 
 
 @pytest.fixture
-def gen(monkeypatch):
+def gen(benchmark):
     """benchmarks/generalization.py as a module."""
-    monkeypatch.syspath_prepend(str(Path(__file__).parent.parent / "benchmarks"))
-    return importlib.import_module("generalization")
+    return benchmark("generalization")
 
 
 def test_bob_climbs_and_dives_inside_the_arena(gen):
@@ -41,10 +38,9 @@ def test_bob_climbs_and_dives_inside_the_arena(gen):
 
 def _camera_bearing(traj, t):
     """Range (m) and angle (deg) of the evader off the pursuer's camera axis, horizontally."""
-    w, x, y, z = np.moveaxis(traj["quat"][:, t, 0], -1, 0)
-    axis = np.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z)], axis=-1)
+    axis = np.asarray(heading(traj["quat"][:, t, 0]))  # unit, horizontal
     rel = traj["pos"][:, t, 1, :2] - traj["pos"][:, t, 0, :2]
-    cos = np.sum(axis * rel, -1) / (np.linalg.norm(axis, axis=-1) * np.linalg.norm(rel, axis=-1))
+    cos = np.sum(axis * rel, -1) / np.linalg.norm(rel, axis=-1)
     return np.linalg.norm(rel, axis=-1), np.degrees(np.arccos(np.clip(cos, -1, 1)))
 
 
