@@ -107,6 +107,16 @@ class EnvConfig(Validated):
     `sim.randomization` is disabled). Reward and metrics keep the true cone."""
     dropout_duration: tuple[float, float] = bounded((0.3, 2.0), 0.0, 30.0)
     """Range (s) of one dropout's length, drawn uniformly."""
+    pose_latency: float = bounded(0.0, 0.0, 0.1)
+    """Age (s) of the positions and attitudes the observation is built from: a mocap pose's
+    latency plus its wait for the control tick (about 8 ms for 120 Hz poses arriving 4 ms
+    late); 0 observes the present. Reward, metrics and visibility keep the true state."""
+    velocity_latency: float = bounded(0.0, 0.0, 0.1)
+    """Age (s) of the velocities in the observation: the pose's age plus the estimator's lag
+    (a 5-sample slope of 120 Hz poses lags 17 ms, so about 25 ms in all)."""
+    latency_jitter: float = bounded(0.5, 0.0, 1.0)
+    """Relative per-episode spread of both ages at full randomization strength: each drone's
+    age is nominal × (1 ± jitter · strength), held for the episode."""
     history: int = bounded(5, 1, 64)
     """H: steps of opponent history in the observation."""
     history_mode: str = choice("steps", "steps", "sightings")

@@ -23,7 +23,7 @@ from flax import struct
 from jax import Array
 
 from agilepe import sim
-from agilepe.env import arena, observation, reward
+from agilepe.env import arena, observation, reward, sensing
 from agilepe.env.config import EnvConfig
 from agilepe.env.reward import RewardWeights
 from agilepe.env.roles import check_role
@@ -90,6 +90,11 @@ class EnvState:
     """Seconds since each opponent slot was last visible (A, O)."""
     dropout: Array
     """Seconds each opponent slot's detection stays dropped out (A, O); 0 when detected."""
+    sensed_window: Array
+    """True states (A, K, 10) at the last K control steps, newest first, that observations are
+    read from with `env.pose_latency` (K = 0 when observations see the present)."""
+    sensing_age: Array
+    """Each drone's observation ages (A, 2) in seconds for this episode: [pose, velocity]."""
     t: Array
     """Control steps since the episode began."""
     stats: EpisodeStats
@@ -197,6 +202,8 @@ class PursuitEvasion:
             ),
             since_seen=jnp.full((a, o), observation.SINCE_SEEN_CAP),
             dropout=jnp.zeros((a, o)),
+            sensed_window=sensing.initial_window(cfg, drones.pos, drones.vel, drones.quat),
+            sensing_age=sensing.draw_ages(cfg, drones.params.seed, params.randomization),
             t=jnp.int32(0),
             stats=EpisodeStats(
                 steps=jnp.int32(0),
@@ -234,9 +241,9 @@ class PursuitEvasion:
 
     def _perceive(self, state: EnvState, vis_obs: Array) -> EnvState:
         """Push this step's (masked) opponent entries into the history and attitude windows."""
-        d = state.drones
+        pos, vel, quat = self.sensed(state)
         history, attitude, since = self.perceive(
-            d.pos, d.vel, d.quat, vis_obs, state.history, state.opp_attitude, state.since_seen
+            pos, vel, quat, vis_obs, state.history, state.opp_attitude, state.since_seen
         )
         return state.replace(history=history, opp_attitude=attitude, since_seen=since)
 
@@ -315,13 +322,21 @@ class PursuitEvasion:
 
     # ----- observation ------------------------------------------------------------------
 
+    def sensed(self, state: EnvState) -> tuple[Array, Array, Array]:
+        """(position, velocity, quaternion) of every drone as its observations see them: the
+        present, or with `env.pose_latency` / `velocity_latency` the state of a moment ago."""
+        d = state.drones
+        if not sensing.enabled(self.cfg):
+            return d.pos, d.vel, d.quat
+        return sensing.sensed(state.sensed_window, state.sensing_age, self.cfg.sim.control_dt)
+
     def observe(self, state: EnvState) -> Array:
         """Every agent's observation (A, obs_dim), laid out as `self.obs_layout` names."""
-        d = state.drones
+        pos, vel, quat = self.sensed(state)
         return self.assemble(
-            d.pos,
-            d.quat,
-            d.vel,
+            pos,
+            quat,
+            vel,
             state.commands,
             state.history,
             state.opp_attitude,
@@ -474,6 +489,9 @@ class PursuitEvasion:
         drones = sim.step(state.drones, actions, cfg.sim)
         stepped = state.replace(drones=drones, t=state.t + 1)
         pos, vel = drones.pos, drones.vel
+        if sensing.enabled(cfg):
+            window = sensing.push(state.sensed_window, pos, vel, drones.quat)
+            stepped = stepped.replace(sensed_window=window)
 
         tgt, vis_obs, vis_nom = self._opponent_geometry(stepped)
         if self.dropout_on:
