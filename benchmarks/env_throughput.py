@@ -6,6 +6,7 @@ A jitted `lax.scan` of K `batch_step`s over N arenas, the random actions drawn b
 median and best of timed repeats (compilation excluded).
 
     python benchmarks/env_throughput.py [--sizes 256 2048 16384] [--obstacles 0 4] [--json]
+    python benchmarks/env_throughput.py --set pose_latency=0.008 velocity_latency=0.025
 """
 
 from __future__ import annotations
@@ -19,12 +20,13 @@ import time
 import jax
 import jax.numpy as jnp
 
+from agilepe.config import ConfigError, override
 from agilepe.env import EnvConfig, PursuitEvasion, batch_reset, batch_step
 
 
-def measure(n: int, obstacles: int, steps: int, repeats: int) -> dict:
+def measure(n: int, obstacles: int, steps: int, repeats: int, sets: list[str] = ()) -> dict:
     """Time `repeats` runs of `steps` steps of `n` arenas with `obstacles` cylinders each."""
-    env = PursuitEvasion(EnvConfig(num_obstacles=obstacles))
+    env = PursuitEvasion(override(EnvConfig(num_obstacles=obstacles), list(sets)))
     _, state = batch_reset(env, jax.random.PRNGKey(0), n)
 
     @jax.jit
@@ -68,17 +70,25 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=None)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument(
+        "--set", nargs="+", default=[], metavar="FIELD=VALUE", help="env config overrides"
+    )
     args = ap.parse_args()
+    try:
+        override(EnvConfig(), args.set)
+    except ConfigError as e:
+        ap.error(f"--set: {e}")
     rows = []
     for k in args.obstacles:
         for n in args.sizes:
             steps = args.steps or max(20, min(400, 1_000_000 // n))
-            rows.append(measure(n, k, steps, args.repeats))
+            rows.append(measure(n, k, steps, args.repeats, args.set))
     info = {
         "benchmark": "env_throughput",
         "backend": jax.default_backend(),
         "cpu_count": os.cpu_count(),
         "jax": jax.__version__,
+        "set": args.set,
         "rows": rows,
     }
     if args.json:

@@ -53,7 +53,7 @@ def test_observation_reads_the_state_of_the_given_age():
 def test_off_leaves_the_present_and_keeps_no_window():
     env = _env()
     states = _fly(env, 2)
-    assert states[-1].sensed_window.shape == (env.num_agents, 0, sensing.STATE)
+    assert states[-1].sensed_window.shape == (env.num_agents, 0)
     d = states[-1].drones
     lay = env.obs_layout
     obs = np.asarray(env.observe(states[-1]))
@@ -106,7 +106,7 @@ def test_interpolated_attitude_is_a_unit_quaternion_across_a_sign_flip():
     q = np.array([[0.9, 0.1, -0.2, 0.3]], np.float32)
     q /= np.linalg.norm(q)
     r = -q  # the same attitude, opposite sign: a naive lerp would pass through zero
-    window = jnp.asarray(np.stack([np.r_[np.zeros(6), q[0]], np.r_[np.zeros(6), r[0]]])[None])
+    window = jnp.asarray(np.r_[np.zeros(6), q[0], np.zeros(6), r[0]][None])
     _, _, quat = sensing.sensed(window, jnp.array([[0.5 * DT, 0.0]]), DT)
     np.testing.assert_allclose(np.linalg.norm(quat), 1.0, atol=1e-6)
     np.testing.assert_allclose(np.abs(np.sum(np.asarray(quat) * q)), 1.0, atol=1e-6)

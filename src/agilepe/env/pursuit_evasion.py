@@ -91,7 +91,7 @@ class EnvState:
     dropout: Array
     """Seconds each opponent slot's detection stays dropped out (A, O); 0 when detected."""
     sensed_window: Array
-    """True states (A, K, 10) at the last K control steps, newest first, that observations are
+    """True states (A, K·10) at the last K control steps, newest first, that observations are
     read from with `env.pose_latency` (K = 0 when observations see the present)."""
     sensing_age: Array
     """Each drone's observation ages (A, 2) in seconds for this episode: [pose, velocity]."""

@@ -50,14 +50,16 @@ def pack(pos: Array, vel: Array, quat: Array) -> Array:
 
 
 def initial_window(cfg: EnvConfig, pos: Array, vel: Array, quat: Array) -> Array:
-    """The window (A, K, 10) of a fresh episode: the initial state at every entry."""
-    entry = pack(pos, vel, quat)
-    return jnp.broadcast_to(entry[:, None], (entry.shape[0], window_length(cfg), STATE))
+    """The window (A, K·10) of a fresh episode: the initial state at every entry.
+
+    Kept flat, newest entry first, as the opponent history is: XLA's CPU backend lays out a
+    concatenation along a 3-D window's middle axis several times slower."""
+    return jnp.tile(pack(pos, vel, quat), (1, window_length(cfg)))
 
 
 def push(window: Array, pos: Array, vel: Array, quat: Array) -> Array:
-    """The window with this step's state as its newest entry (index 0)."""
-    return jnp.concatenate([pack(pos, vel, quat)[:, None], window[:, :-1]], axis=1)
+    """The window with this step's state as its newest entry."""
+    return jnp.concatenate([pack(pos, vel, quat), window[:, :-STATE]], axis=-1)
 
 
 def draw_ages(cfg: EnvConfig, seed: Array, strength: Array) -> Array:
@@ -70,27 +72,23 @@ def draw_ages(cfg: EnvConfig, seed: Array, strength: Array) -> Array:
     return nominal * spread
 
 
-def _at(window: Array, age: Array, dt: float) -> Array:
-    """Window entries (A, 10) at `age` (A,) seconds, linear between the steps around it."""
-    k = window.shape[1]
-    steps = jnp.clip(age / dt, 0.0, k - 1.0)
-    i = jnp.minimum(jnp.floor(steps), k - 2.0)
-    frac = (steps - i)[:, None]
-    newer = jnp.zeros_like(window[:, 0])
-    older = jnp.zeros_like(window[:, 0])
-    for j in range(k - 1):  # a select per entry: a gather costs a pass of its own on the CPU
-        hit = (i == j)[:, None]
-        newer = jnp.where(hit, window[:, j], newer)
-        older = jnp.where(hit, window[:, j + 1], older)
-    q0, q1 = newer[:, 6:], older[:, 6:]
-    q1 = jnp.where(jnp.sum(q0 * q1, axis=-1, keepdims=True) < 0.0, -q1, q1)
-    out = newer + frac * (older - newer)
-    quat = Q.normalize(q0 + frac * (q1 - q0))
-    return jnp.concatenate([out[:, :6], quat], axis=-1)
+def _weights(age: Array, k: int, dt: float) -> list[Array]:
+    """Linear-interpolation weights (A, 1) of the k entries for an age (A,): a hat per entry."""
+    steps = jnp.clip(age / dt, 0.0, k - 1.0)[:, None]
+    return [jnp.maximum(1.0 - jnp.abs(steps - j), 0.0) for j in range(k)]
 
 
 def sensed(window: Array, ages: Array, dt: float) -> tuple[Array, Array, Array]:
     """(position, velocity, quaternion) as observed: poses at the pose age, velocity at its own."""
-    pose = _at(window, ages[:, 0], dt)
-    vel = _at(window, ages[:, 1], dt)[:, 3:6]
-    return pose[:, :3], vel, pose[:, 6:]
+    k = window.shape[-1] // STATE
+    entries = [window[:, j * STATE : (j + 1) * STATE] for j in range(k)]
+    w_pose, w_vel = _weights(ages[:, 0], k, dt), _weights(ages[:, 1], k, dt)
+    newest = entries[0][:, 6:]
+    pos = sum(w * e[:, :3] for w, e in zip(w_pose, entries))
+    vel = sum(w * e[:, 3:6] for w, e in zip(w_vel, entries))
+    # q and −q are one attitude: blend each entry on the newest one's side, then renormalize.
+    quat = sum(
+        w * jnp.where(jnp.sum(newest * e[:, 6:], -1, keepdims=True) < 0.0, -1.0, 1.0) * e[:, 6:]
+        for w, e in zip(w_pose, entries)
+    )
+    return pos, vel, Q.normalize(quat)
