@@ -16,6 +16,7 @@ import json
 import os
 import statistics
 import time
+from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
@@ -24,8 +25,9 @@ from agilepe.config import ConfigError, override
 from agilepe.env import EnvConfig, PursuitEvasion, batch_reset, batch_step
 
 
-def measure(n: int, obstacles: int, steps: int, repeats: int, sets: list[str] = ()) -> dict:
-    """Time `repeats` runs of `steps` steps of `n` arenas with `obstacles` cylinders each."""
+def measure(n: int, obstacles: int, steps: int, repeats: int, sets: Sequence[str] = ()) -> dict:
+    """Time `repeats` runs of `steps` steps of `n` arenas with `obstacles` cylinders each,
+    the env config changed by `sets` (FIELD=VALUE)."""
     env = PursuitEvasion(override(EnvConfig(num_obstacles=obstacles), list(sets)))
     _, state = batch_reset(env, jax.random.PRNGKey(0), n)
 
