@@ -215,7 +215,9 @@ class PursuitEvasion:
             ),
             params=params,
         )
-        return self._perceive(state, self._opponent_geometry(state)[1])
+        # A fresh window holds the initial state alone, so what it shows is the present.
+        d = drones
+        return self._perceive(state, self._opponent_geometry(state)[1], (d.pos, d.vel, d.quat))
 
     # ----- geometry and perception -------------------------------------------------------
 
@@ -239,9 +241,12 @@ class PursuitEvasion:
         vis_nom = within(cos_angle, dist, self.nominal_half_angle, rng) & free
         return tgt, vis_obs, vis_nom
 
-    def _perceive(self, state: EnvState, vis_obs: Array) -> EnvState:
-        """Push this step's (masked) opponent entries into the history and attitude windows."""
-        pos, vel, quat = self.sensed(state)
+    def _perceive(
+        self, state: EnvState, vis_obs: Array, seen: tuple[Array, Array, Array]
+    ) -> EnvState:
+        """Push this step's (masked) opponent entries, from the drones' states as observed
+        (`seen`: position, velocity, quaternion), into the history and attitude windows."""
+        pos, vel, quat = seen
         history, attitude, since = self.perceive(
             pos, vel, quat, vis_obs, state.history, state.opp_attitude, state.since_seen
         )
@@ -543,7 +548,8 @@ class PursuitEvasion:
             out_of_bounds=s.out_of_bounds | jnp.any(left),
         )
         commands = jnp.concatenate([actions[:, None], state.commands[:, :-1]], axis=1)
-        stepped = self._perceive(stepped.replace(stats=stats, commands=commands), vis_obs)
+        stepped = stepped.replace(stats=stats, commands=commands)
+        stepped = self._perceive(stepped, vis_obs, self.sensed(stepped))
 
         steps = stats.steps.astype(jnp.float32)
         # An episode that ends early is scored over the full horizon: the steps it did not play
