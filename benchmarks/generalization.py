@@ -195,16 +195,26 @@ def versus_all(env, policy, params, opponents, episodes, seed, randomization) ->
     return rows
 
 
-def evaluate(runs: list[str], episodes: int, seed: int) -> dict:
-    """All rows: {run, member, role, dynamics, opponent, in_fov_rate, …} and the baselines."""
+MEMBERS = ("iter0", "final")
+"""What `--members` may name: the warm-up, and the finals (`refined`, else the last round)."""
+
+
+def chosen(pool_names: list[str], members=MEMBERS) -> list[str]:
+    """The pool members that play, in `members`' order, each once."""
+    final = newest_main(pool_names)  # "refined" when the league refined its finals
+    return list(dict.fromkeys(final if m == "final" else m for m in members))
+
+
+def evaluate(runs: list[str], episodes: int, seed: int, members=MEMBERS) -> dict:
+    """All rows: {run, member, role, dynamics, opponent, in_fov_rate, …} and the baselines;
+    `members` picks the warm-up, the finals or both."""
     rows, env = [], None
     for run in runs:
         cfg, pools = load_pools(run)
         env = env or PursuitEvasion(cfg.train.env)
         for role, (policy, pool) in pools.items():
             names_ = pool.names()
-            final = newest_main(names_)  # "refined" when the league refined its finals
-            for member in dict.fromkeys(["iter0", final]):
+            for member in chosen(names_, members):
                 params = pool.member_params(names_.index(member))
                 for dyn, strength in (("nominal", 0.0), ("randomized", 1.0)):
                     for row in versus_all(
@@ -260,13 +270,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true", help="print the rows as JSON")
     ap.add_argument("--out", help="also write the markdown tables here")
+    ap.add_argument(
+        "--members",
+        nargs="+",
+        choices=MEMBERS,
+        default=list(MEMBERS),
+        help="which policies of each run play (default both; `final` alone skips warm-ups "
+        "that several runs share)",
+    )
     args = ap.parse_args(argv)
     if args.episodes < 2:
         ap.error("--episodes must be at least 2 (a confidence interval needs two)")
     for r in args.runs:
         if not Path(r, "league.yaml").exists():
             ap.error(f"{r}: not a league run (no league.yaml)")
-    result = evaluate(args.runs, args.episodes, args.seed)
+    result = evaluate(args.runs, args.episodes, args.seed, tuple(args.members))
     text = markdown(result)
     if args.out:
         Path(args.out).write_text(text + "\n")

@@ -61,3 +61,12 @@ def test_quarter_settles_in_a_still_pursuers_rear_quarter(gen):
     assert np.mean(ok) >= 0.6, ok  # 13 of 16 measured; `flee` 0
     _, ok_flee = settled(resolve("scripted:flee"))
     assert np.mean(ok_flee) < 0.25, ok_flee
+
+
+def test_members_pick_the_warm_up_the_final_or_both(gen):
+    # An exploiter's snapshot is never a final; a league that refined ends with `refined`.
+    names = ["iter0", "iter1", "exploit1", "refined", "exploit2"]
+    assert gen.chosen(names) == ["iter0", "refined"]
+    assert gen.chosen(names, ("final",)) == ["refined"]
+    assert gen.chosen(names, ("iter0",)) == ["iter0"]
+    assert gen.chosen(["iter0"], ("iter0", "final")) == ["iter0"]  # a league with no rounds yet
