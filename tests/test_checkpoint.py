@@ -261,6 +261,22 @@ def test_incompatible_template_names_the_leaf(tmp_path):
         C.load(tmp_path, like=like)
 
 
+def test_a_field_added_later_keeps_the_templates_value(tmp_path):
+    C.save(tmp_path, "iter_1", _tree(), {})  # written before the template grew "window"
+    like = _tree()
+    like["params"]["window"] = jnp.full((3, 2), 7.0)
+    with pytest.raises(CheckpointError, match="params/window is missing"):
+        C.load(tmp_path, like=like)
+    tree, _ = C.load(tmp_path, like=like, added=("window",))
+    np.testing.assert_array_equal(tree["params"]["window"], np.full((3, 2), 7.0))
+    _assert_bit_equal(tree["params"]["actor"], _tree()["params"]["actor"])  # the rest loaded
+    stored = _tree()
+    stored["params"]["window"] = jnp.zeros((3, 2))
+    C.save(tmp_path, "iter_2", stored, {})  # present in the file: the file's value wins
+    tree, _ = C.load(tmp_path, like=like, added=("window",))
+    np.testing.assert_array_equal(tree["params"]["window"], np.zeros((3, 2)))
+
+
 def test_missing_checkpoints_are_reported(tmp_path):
     with pytest.raises(CheckpointError, match="no checkpoint in"):
         C.load(tmp_path)

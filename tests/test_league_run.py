@@ -222,6 +222,36 @@ def fsp_run(tmp_path_factory):
     return cfg, path
 
 
+def _strip(tree, names):
+    """`tree` (raw state dicts) without the keys in `names`, at any depth."""
+    if not isinstance(tree, dict):
+        return tree
+    return {k: _strip(v, names) for k, v in tree.items() if k not in names}
+
+
+def test_a_league_written_before_the_sensing_window_resumes(fsp_run, tmp_path):
+    import shutil
+
+    from agilepe.env.pursuit_evasion import ADDED_STATE
+    from agilepe.rl import checkpoint as C
+
+    _, path = fsp_run
+    old = tmp_path / "old"
+    shutil.copytree(path, old)
+    for run_dir in (old, old / "warmup"):  # as the version before those fields wrote them
+        ckpt = C.latest(run_dir)
+        tree, meta = C.load(ckpt)
+        assert "sensed_window" in str(jax.tree_util.tree_structure(tree))
+        C.save(run_dir, ckpt.stem, _strip(tree, set(ADDED_STATE)), meta)
+    with pytest.raises(C.CheckpointError, match="sensed_window is missing"):
+        C.load(old, like=C.load(path)[0])  # a plain load still names what is missing
+    back = LeagueRun.resume(old)
+    assert back.done
+    ref = LeagueRun.resume(path)
+    for role in ("pursuer", "evader"):
+        assert _same(back.pools[role].params, ref.pools[role].params)
+
+
 def test_fsp_draws_uniformly_from_the_archived_pool(fsp_run):
     cfg, path = fsp_run
     run = LeagueRun.resume(path)

@@ -69,6 +69,12 @@ class EpisodeStats:
     out_of_bounds: Array
 
 
+ADDED_STATE = ("sensed_window", "sensing_age")
+"""EnvState fields newer than some checkpoints: a run written before them resumes with their
+fresh values, which are read only with `env.pose_latency` / `velocity_latency` on, options
+that such a run's config cannot hold."""
+
+
 @struct.dataclass
 class EnvState:
     """Everything one arena needs to continue."""

@@ -49,6 +49,7 @@ import numpy as np
 
 from agilepe.config import ConfigError, dump_yaml, from_dict, load_yaml, to_dict
 from agilepe.env import PursuitEvasion
+from agilepe.env.pursuit_evasion import ADDED_STATE
 from agilepe.env.roles import ROLES, Role, other
 from agilepe.eval.match import play
 from agilepe.eval.table import summarize
@@ -438,7 +439,8 @@ class LeagueRun:
         self._build({ln.role: ln.carry.train for ln in warm.learners})
         cap = self.cfg.league.pool_capacity
         pools = {role: p.params for role, p in self.pools.items()}
-        tree, meta = C.load(self.run_dir, like={**self.strategy.carries(), "pools": pools})
+        like = {**self.strategy.carries(), "pools": pools}
+        tree, meta = C.load(self.run_dir, like=like, added=ADDED_STATE)
         self.strategy.restore(tree)
         self.strategy.load_state_dict(meta.get("strategy", {}))
         for role, s in self.sides.items():

@@ -35,6 +35,7 @@ import os
 import re
 import struct
 import tempfile
+from collections.abc import Collection
 from pathlib import Path
 from typing import Any
 
@@ -237,8 +238,11 @@ def _describe(x: Any) -> tuple[tuple, np.dtype]:
     return a.shape, a.dtype
 
 
-def _fit(template: Any, loaded: Any, where: str, path: Path) -> Any:
-    """`loaded` checked against and converted to the leaf types of `template`."""
+def _fit(
+    template: Any, loaded: Any, where: str, path: Path, added: frozenset[str] = frozenset()
+) -> Any:
+    """`loaded` checked against and converted to the leaf types of `template`; a key in
+    `added` that `loaded` lacks keeps the template's value."""
 
     def fail(what: str) -> CheckpointError:
         return CheckpointError(f"incompatible checkpoint: {what} (in {path})")
@@ -250,8 +254,11 @@ def _fit(template: Any, loaded: Any, where: str, path: Path) -> Any:
         for k, v in template.items():
             sub = f"{where}/{k}" if where else str(k)
             if k not in loaded:
+                if k in added:
+                    out[k] = v
+                    continue
                 raise fail(f"{sub} is missing")
-            out[k] = _fit(v, loaded[k], sub, path)
+            out[k] = _fit(v, loaded[k], sub, path, added)
         extra = [k for k in loaded if k not in template]
         if extra:
             raise fail(f"{where + '/' if where else ''}{extra[0]} is not in the template")
@@ -270,8 +277,13 @@ def _fit(template: Any, loaded: Any, where: str, path: Path) -> Any:
     return loaded
 
 
-def load(path_or_run_dir: str | os.PathLike, like: Any = None) -> tuple[Any, dict]:
-    """(tree, meta) from a checkpoint file, or from a run dir's `latest`; verified end to end."""
+def load(
+    path_or_run_dir: str | os.PathLike, like: Any = None, added: Collection[str] = ()
+) -> tuple[Any, dict]:
+    """(tree, meta) from a checkpoint file, or from a run dir's `latest`; verified end to end.
+
+    `added` names fields (dict keys at any depth of `like`) that a newer version added to the
+    state: a checkpoint written before them loads with the template's values there."""
     p = Path(path_or_run_dir)
     if p.is_dir():
         found = latest(p)
@@ -285,5 +297,5 @@ def load(path_or_run_dir: str | os.PathLike, like: Any = None) -> tuple[Any, dic
     state, meta = _read(p)
     if like is None:
         return state, meta
-    fitted = _fit(serialization.to_state_dict(like), state, "", p)
+    fitted = _fit(serialization.to_state_dict(like), state, "", p, frozenset(added))
     return serialization.from_state_dict(like, fitted), meta

@@ -29,6 +29,7 @@ import numpy as np
 
 from agilepe.config import ConfigError, dump_yaml, from_dict, load_yaml, to_dict
 from agilepe.env import PursuitEvasion
+from agilepe.env.pursuit_evasion import ADDED_STATE
 from agilepe.env.roles import other
 from agilepe.policies import Policy, params_from_state, resolve
 from agilepe.policies.pool import newest_main
@@ -295,7 +296,7 @@ class TrainRun:
         cfg = with_devices(config_of(meta, path), devices, run_dir)
         learners = cls._learners(cfg)
         like = {ln.role: ln.carry for ln in learners}
-        tree, meta = C.load(path, like=like)
+        tree, meta = C.load(path, like=like, added=ADDED_STATE)
         for ln in learners:
             m = meta["learners"][ln.role]
             ln.carry = ln.trainer.place(tree[ln.role])
