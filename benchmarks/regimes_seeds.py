@@ -1,7 +1,7 @@
 """SP, FSP and PFSP over seeds: generalization and exploitability, per league and pooled.
 
     python benchmarks/regimes_seeds.py --gen g_pfsp0.json g_spfsp.json --exploit x/*.json
-    python benchmarks/regimes_seeds.py --gen g.json --exploit x/*.json --json
+    python benchmarks/regimes_seeds.py --gen g.json --variant demo_soft=pfsp-soft --json
 
 `--gen` takes `generalization.py --json` files, `--exploit` takes `agilepe exploit --json`
 files; each league's regime and seed are read from its run directory's `league.yaml`. Per
@@ -12,7 +12,8 @@ in-FOV rate against it (lower is better for it) and how many scripted pursuers i
 what the best scripted evader gets; the learned side's exits (mean and worst pairing, over
 both dynamics and every opponent, outside ones included); `external:flank`; and the mean
 payoff the fresh best responses reached against it. Then, per regime and member, the mean ±
-standard deviation over seeds of each number. A warm-up is the regimes' shared start (regime
+standard deviation over seeds of each number (`--variant demo_soft=pfsp-soft` keeps leagues
+of one regime but another config apart). A warm-up is the regimes' shared start (regime
 `any`: from one seed every regime trains the same one), taken from whichever file holds it.
 """
 
@@ -80,8 +81,11 @@ def summarize(rows: list[dict], role: str, best: tuple[dict, dict]) -> dict:
     }
 
 
-def collect(gen_files: list[str], exploit_files: list[str]) -> list[dict]:
-    """One row per (regime, seed, role, member)."""
+def collect(
+    gen_files: list[str], exploit_files: list[str], variants: dict[str, str] | None = None
+) -> list[dict]:
+    """One row per (regime, seed, role, member); `variants` maps a substring of a run's path to
+    the label its leagues go by instead of their regime (two configs of one regime)."""
     out, seen = [], set()
     payoffs = defaultdict(list)
     for f in exploit_files:
@@ -96,6 +100,7 @@ def collect(gen_files: list[str], exploit_files: list[str]) -> list[dict]:
             groups[(r["run"], r["role"], r["member"])].append(r)
         for (run, role, member), rows in groups.items():
             regime, seed = league_of(run)
+            regime = next((v for k, v in (variants or {}).items() if k in run), regime)
             if member == "iter0":  # the warm-up does not depend on the regime that follows it
                 regime = "any"
             key = (regime, seed, role, member)
@@ -176,12 +181,25 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--gen", nargs="+", required=True, help="generalization.py --json files")
     ap.add_argument("--exploit", nargs="*", default=[], help="agilepe exploit --json files")
+    ap.add_argument(
+        "--variant",
+        action="append",
+        default=[],
+        metavar="SUBSTRING=LABEL",
+        help="runs whose path contains SUBSTRING go by LABEL instead of their regime",
+    )
     ap.add_argument("--json", action="store_true", help="print the rows as JSON")
     args = ap.parse_args(argv)
+    variants = {}
+    for v in args.variant:
+        key, sep, label = v.partition("=")
+        if not (sep and key and label):
+            ap.error(f"--variant {v!r}: expected SUBSTRING=LABEL, e.g. demo_soft=pfsp-soft")
+        variants[key] = label
     for f in [*args.gen, *args.exploit]:
         if not Path(f).is_file():
             ap.error(f"{f}: no such file")
-    rows = collect(args.gen, args.exploit)
+    rows = collect(args.gen, args.exploit, variants)
     pools = pooled(rows)
     print(json.dumps({"leagues": rows, "pooled": pools}) if args.json else markdown(rows, pools))
     return 0

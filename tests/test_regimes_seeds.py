@@ -111,3 +111,10 @@ def test_a_moved_run_is_named(benchmark, files, tmp_path):
     (tmp_path / "a" / "league.yaml").unlink()
     with pytest.raises(SystemExit, match="no league.yaml"):
         bench.collect(*files)
+
+
+def test_a_variant_label_keeps_two_configs_of_one_regime_apart(benchmark, files):
+    bench = benchmark("regimes_seeds")
+    rows = bench.collect(*files, {"/b": "fsp-soft"})  # run b (seed 1) is the other config
+    labels = {(r["seed"], r["member"]): r["regime"] for r in rows if r["role"] == "pursuer"}
+    assert labels == {(0, "refined"): "fsp", (1, "refined"): "fsp-soft", (1, "iter0"): "any"}
