@@ -34,6 +34,20 @@ NUMBERS = ("vs_scripts", "at_best", "oob_mean", "oob_worst", "flank", "exploit")
 """Per-league figures, in the table's column order."""
 
 
+def _read(path: str, keys: tuple[str, ...]) -> dict:
+    """A JSON file that must hold `keys`, or an error naming the file."""
+    try:
+        d = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as e:
+        raise SystemExit(
+            f"{path}: not JSON ({e.msg}; is the run that writes it still going?)"
+        ) from None
+    missing = [k for k in keys if not isinstance(d, dict) or k not in d]
+    if missing:
+        raise SystemExit(f"{path}: no {missing[0]!r} (expected {', '.join(keys)})")
+    return d
+
+
 def league_of(run: str) -> tuple[str, int]:
     """(regime, seed) of a league run, from its league.yaml."""
     path = Path(run, "league.yaml")
@@ -89,11 +103,11 @@ def collect(
     out, seen = [], set()
     payoffs = defaultdict(list)
     for f in exploit_files:
-        d = json.loads(Path(f).read_text())
+        d = _read(f, ("target", "exploit_payoff"))
         run, member = d["target"].rsplit("@", 1)
         payoffs[(str(Path(run)), member)].append(d["exploit_payoff"])
     for f in gen_files:
-        gen = json.loads(Path(f).read_text())
+        gen = _read(f, ("rows", "scripted_pursuers"))
         best = best_scripts(gen)
         groups = defaultdict(list)
         for r in gen["rows"]:

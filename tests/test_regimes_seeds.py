@@ -118,3 +118,13 @@ def test_a_variant_label_keeps_two_configs_of_one_regime_apart(benchmark, files)
     rows = bench.collect(*files, {"/b": "fsp-soft"})  # run b (seed 1) is the other config
     labels = {(r["seed"], r["member"]): r["regime"] for r in rows if r["role"] == "pursuer"}
     assert labels == {(0, "refined"): "fsp", (1, "refined"): "fsp-soft", (1, "iter0"): "any"}
+
+
+def test_an_unfinished_or_foreign_file_is_named(benchmark, files, tmp_path):
+    bench = benchmark("regimes_seeds")
+    gen, x = files
+    (tmp_path / "empty.json").write_text("")
+    with pytest.raises(SystemExit, match="empty.json: not JSON"):
+        bench.collect(gen, [*x, str(tmp_path / "empty.json")])
+    with pytest.raises(SystemExit, match="x0.json: no 'rows'"):
+        bench.collect([x[0]], [])
