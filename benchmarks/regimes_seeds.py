@@ -10,8 +10,9 @@ in-FOV rate over the registered evaders (both perceptions) and how many of them 
 least as well as the best scripted pursuer does; the evader's, as the scripted pursuers' mean
 in-FOV rate against it (lower is better for it) and how many scripted pursuers it holds below
 what the best scripted evader gets; the learned side's exits (mean and worst pairing, over
-both dynamics and every opponent, outside ones included); `external:flank`; and the mean
-payoff the fresh best responses reached against it. Then, per regime and member, the mean ±
+both dynamics and every opponent, outside ones included); `external:flank`; the best payoff
+a fresh best response reached against it (each exploiter is a lower bound on the true best
+response, so the best of several), and the most often one made it leave the arena. Then, per regime and member, the mean ±
 standard deviation over seeds of each number (`--variant demo_soft=pfsp-soft` keeps leagues
 of one regime but another config apart). A warm-up is the regimes' shared start (regime
 `any`: from one seed every regime trains the same one), taken from whichever file holds it.
@@ -30,7 +31,7 @@ import yaml
 
 SIDE = {"pursuer": "pursuer_oob", "evader": "evader_oob"}
 """The learned side's exit share in a generalization row."""
-NUMBERS = ("vs_scripts", "at_best", "oob_mean", "oob_worst", "flank", "exploit")
+NUMBERS = ("vs_scripts", "at_best", "oob_mean", "oob_worst", "flank", "exploit", "exploit_oob")
 """Per-league figures, in the table's column order."""
 
 
@@ -105,7 +106,8 @@ def collect(
     for f in exploit_files:
         d = _read(f, ("target", "exploit_payoff"))
         run, member = d["target"].rsplit("@", 1)
-        payoffs[(str(Path(run)), member)].append(d["exploit_payoff"])
+        target_out = d.get(f"{member.split(':')[0]}_oob", float("nan"))
+        payoffs[(str(Path(run)), member)].append((d["exploit_payoff"], 100 * target_out))
     for f in gen_files:
         gen = _read(f, ("rows", "scripted_pursuers"))
         best = best_scripts(gen)
@@ -130,7 +132,9 @@ def collect(
                     "role": role,
                     "member": member,
                     **summarize(rows, role, best),
-                    "exploit": float(np.mean(x)) if x else None,
+                    # Each exploiter is a lower bound on the best response: keep the best.
+                    "exploit": max(p for p, _ in x) if x else None,
+                    "exploit_oob": max(o for _, o in x) if x else None,
                     "exploit_runs": len(x),
                 }
             )
@@ -171,11 +175,13 @@ def markdown(rows: list[dict], pools: list[dict]) -> str:
     """The per-league table and the pooled one."""
     head = (
         "| role | member | regime | seed | vs scripts | at/below best script | exits mean % | "
-        "worst % | `flank` | exploiter payoff |\n| --- | --- | --- | ---: |" + " ---: |" * 6
+        "worst % | `flank` | best exploiter's payoff | its exits % |\n| --- | --- | --- | ---: |"
+        + " ---: |"
+        * 7
     )
     lines = [head]
     for r in rows:
-        cells = [_fmt(r[k], k.startswith("oob")) for k in NUMBERS]
+        cells = [_fmt(r[k], "oob" in k) for k in NUMBERS]
         lines.append(
             f"| {r['role']} | {r['member']} | {r['regime']} | {r['seed']} | "
             + " | ".join(cells)
@@ -183,7 +189,7 @@ def markdown(rows: list[dict], pools: list[dict]) -> str:
         )
     lines += ["", head.replace("| seed |", "| seeds |")]
     for p in pools:
-        cells = [_fmt(p[k], k.startswith("oob")) for k in NUMBERS]
+        cells = [_fmt(p[k], "oob" in k) for k in NUMBERS]
         seeds = ",".join(map(str, p["seeds"]))
         lines.append(
             f"| {p['role']} | {p['member']} | {p['regime']} | {seeds} | " + " | ".join(cells) + " |"

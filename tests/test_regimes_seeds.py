@@ -70,9 +70,10 @@ def files(tmp_path):
         )
         paths.append(str(p))
     x = []
-    for i, payoff in enumerate((0.2, 0.4)):
+    for i, (payoff, out) in enumerate(((0.2, 0.5), (0.4, 0.1))):
         p = tmp_path / f"x{i}.json"
-        p.write_text(json.dumps({"target": f"{r1}@pursuer:refined", "exploit_payoff": payoff}))
+        d = {"target": f"{r1}@pursuer:refined", "exploit_payoff": payoff, "pursuer_oob": out}
+        p.write_text(json.dumps({**d, "evader_oob": 0.9}))  # the exploiter's own: not counted
         x.append(str(p))
     return paths, x
 
@@ -89,7 +90,9 @@ def test_each_league_is_scored_against_the_best_scripts(benchmark, files):
     assert p0["flank"] == 0.3 and p0["exploit"] is None
     assert rows[(0, "evader", "refined")]["at_best"] == "1/1"  # holds pn to 0.4 < 0.5
     assert rows[(1, "evader", "refined")]["at_best"] == "0/1"
-    assert rows[(1, "pursuer", "refined")]["exploit"] == pytest.approx(0.3)  # two exploiters
+    # Two exploiters: the better one's payoff, and the most exits either drove the target to.
+    assert rows[(1, "pursuer", "refined")]["exploit"] == pytest.approx(0.4)
+    assert rows[(1, "pursuer", "refined")]["exploit_oob"] == pytest.approx(50.0)
     assert rows[(1, "pursuer", "iter0")]["regime"] == "any"
 
 
@@ -100,7 +103,7 @@ def test_seeds_pool_to_mean_and_std(benchmark, files):
     assert final["seeds"] == [0, 1] and final["at_best"] == "1/2+1/2"
     assert final["vs_scripts"]["mean"] == pytest.approx(0.675)
     assert final["vs_scripts"]["std"] == pytest.approx(np.std([0.65, 0.7], ddof=1))
-    assert final["exploit"]["mean"] == pytest.approx(0.3)  # only seed 1 was exploited
+    assert final["exploit"]["mean"] == pytest.approx(0.4)  # only seed 1 was exploited
     assert np.isnan(pools[("pursuer", "warm-up")]["vs_scripts"]["std"])  # one seed
     text = bench.markdown(bench.collect(*files), bench.pooled(bench.collect(*files)))
     assert "| pursuer | final | fsp | 0,1 | 0.68 ± 0.04 | 1/2+1/2 |" in text
