@@ -12,10 +12,11 @@ in-FOV rate against it (lower is better for it) and how many scripted pursuers i
 what the best scripted evader gets; the learned side's exits (mean and worst pairing, over
 both dynamics and every opponent, outside ones included); `external:flank`; the best payoff
 a fresh best response reached against it (each exploiter is a lower bound on the true best
-response, so the best of several), and the most often one made it leave the arena. Then, per regime and member, the mean ±
-standard deviation over seeds of each number (`--variant demo_soft=pfsp-soft` keeps leagues
-of one regime but another config apart). A warm-up is the regimes' shared start (regime
-`any`: from one seed every regime trains the same one), taken from whichever file holds it.
+response, so the best of several) and the most often one made it leave the arena. Then, per
+regime and member, the mean ± standard deviation over seeds of each number (`--variant
+demo_soft=pfsp-soft` keeps leagues of one regime but another config apart). A warm-up is the
+regimes' shared start (regime `any`: from one seed every regime trains the same one), taken
+from whichever file holds it.
 """
 
 from __future__ import annotations
@@ -55,7 +56,10 @@ def league_of(run: str) -> tuple[str, int]:
     if not path.exists():
         raise SystemExit(f"{run}: no league.yaml here (the JSON names this run; is it moved?)")
     cfg = yaml.safe_load(path.read_text())
-    return str(cfg["regime"]), int(cfg["train"]["seed"])
+    try:
+        return str(cfg["regime"]), int(cfg["train"]["seed"])
+    except (KeyError, TypeError):
+        raise SystemExit(f"{path}: no regime or train.seed (not a league config?)") from None
 
 
 def best_scripts(gen: dict) -> tuple[dict, dict]:
