@@ -4,7 +4,7 @@ against evaders the project does not contain: does what the league learned gener
     python benchmarks/generalization.py RUN [RUN ...] [--episodes 64] [--json] [--out FILE.md]
 
 For each league run: its warm-up policies (`iter0`) and its finals (`refined` if the league
-refined them, else the last round) play, per role, every registered script of the other role
+refined them, else the last round; `--members` picks either) play, per role, every registered script of the other role
 in both perceptions (`limited`, `omniscient`), plus opponents written here and nowhere else:
 four evaders (`external:jink`, random headings every 0.4–1.2 s at full speed; `external:flank`,
 which flies to a point behind the pursuer's camera: the paper's dash into the rear
@@ -199,13 +199,13 @@ MEMBERS = ("iter0", "final")
 """What `--members` may name: the warm-up, and the finals (`refined`, else the last round)."""
 
 
-def chosen(pool_names: list[str], members=MEMBERS) -> list[str]:
+def chosen(pool_names: list[str], members: tuple[str, ...] = MEMBERS) -> list[str]:
     """The pool members that play, in `members`' order, each once."""
     final = newest_main(pool_names)  # "refined" when the league refined its finals
     return list(dict.fromkeys(final if m == "final" else m for m in members))
 
 
-def evaluate(runs: list[str], episodes: int, seed: int, members=MEMBERS) -> dict:
+def evaluate(runs: list[str], episodes: int, seed: int, members: tuple[str, ...] = MEMBERS) -> dict:
     """All rows: {run, member, role, dynamics, opponent, in_fov_rate, …} and the baselines;
     `members` picks the warm-up, the finals or both."""
     rows, env = [], None
