@@ -4,8 +4,8 @@ against evaders the project does not contain: does what the league learned gener
     python benchmarks/generalization.py RUN [RUN ...] [--episodes 64] [--json] [--out FILE.md]
 
 For each league run: its warm-up policies (`iter0`) and its finals (`refined` if the league
-refined them, else the last round; `--members` picks either) play, per role, every registered script of the other role
-in both perceptions (`limited`, `omniscient`), plus opponents written here and nowhere else:
+refined them, else the last round; `--members` picks either) play, per role, every
+registered script of the other role in both perceptions (`limited`, `omniscient`), plus opponents written here and nowhere else:
 four evaders (`external:jink`, random headings every 0.4–1.2 s at full speed; `external:flank`,
 which flies to a point behind the pursuer's camera: the paper's dash into the rear
 hemisphere; `external:bob`, which climbs and dives out of the cone; `external:quarter`, which
