@@ -5,8 +5,8 @@ against evaders the project does not contain: does what the league learned gener
 
 For each league run: its warm-up policies (`iter0`) and its finals (`refined` if the league
 refined them, else the last round; `--members` picks either) play, per role, every
-registered script of the other role in both perceptions (`limited`, `omniscient`), plus opponents written here and nowhere else:
-four evaders (`external:jink`, random headings every 0.4–1.2 s at full speed; `external:flank`,
+registered script of the other role in both perceptions (`limited`, `omniscient`), plus
+opponents written here and nowhere else: four evaders (`external:jink`, random headings every 0.4–1.2 s at full speed; `external:flank`,
 which flies to a point behind the pursuer's camera: the paper's dash into the rear
 hemisphere; `external:bob`, which climbs and dives out of the cone; `external:quarter`, which
 circles into the pursuer's rear quarter and holds it there) and two pursuers
