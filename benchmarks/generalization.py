@@ -4,20 +4,19 @@ against evaders the project does not contain: does what the league learned gener
     python benchmarks/generalization.py RUN [RUN ...] [--episodes 64] [--json] [--out FILE.md]
 
 For each league run: its warm-up policies (`iter0`) and its finals (`refined` if the league
-refined them, else the last round; `--members` picks either) play, per role, every
-registered script of the other role in both perceptions (`limited`, `omniscient`), plus
-opponents written here and nowhere else: four evaders (`external:jink`, random headings every 0.4–1.2 s at full speed; `external:flank`,
-which flies to a point behind the pursuer's camera: the paper's dash into the rear
-hemisphere; `external:bob`, which climbs and dives out of the cone; `external:quarter`, which
-circles into the pursuer's rear quarter and holds it there) and two pursuers
-(`external:lead`, lead pursuit 1.4× faster than the registered
-pursuers; `external:sentry`, an omniscient turret at the arena centre), at nominal and at
-fully randomized dynamics. The best scripted pursuer's row is the baseline
-the targets compare with. Cells: the pursuer's in-FOV rate ± 95 % CI, and the share of
-episodes in which the pursuer (P) and the evader (E) left the arena (Wilson 95 % upper bound
-in the JSON). One batched match per policy and dynamics: arena b plays opponent b // episodes,
-episode k of every opponent from the same initial conditions.
-"""
+refined them, else the last round; `--members` picks either) play, per role, every registered
+script of the other role in both perceptions (`limited`, `omniscient`), plus opponents written
+here and nowhere else: four evaders (`external:jink`, random headings every 0.4–1.2 s at full
+speed; `external:flank`, which flies to a point behind the pursuer's camera: the paper's dash
+into the rear hemisphere; `external:bob`, which climbs and dives out of the cone;
+`external:quarter`, which circles into the pursuer's rear quarter and holds it there) and two
+pursuers (`external:lead`, lead pursuit 1.4× faster than the registered pursuers;
+`external:sentry`, an omniscient turret at the arena centre), at nominal and at fully
+randomized dynamics. The best scripted pursuer's row is the baseline the targets compare with.
+Cells: the pursuer's in-FOV rate ± 95 % CI, and the share of episodes in which the pursuer (P)
+and the evader (E) left the arena (Wilson 95 % upper bound in the JSON). One batched match per
+policy and dynamics: arena b plays opponent b // episodes, episode k of every opponent from the
+same initial conditions. """
 
 from __future__ import annotations
 
