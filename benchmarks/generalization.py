@@ -16,7 +16,8 @@ randomized dynamics. The best scripted pursuer's row is the baseline the targets
 Cells: the pursuer's in-FOV rate ± 95 % CI, and the share of episodes in which the pursuer (P)
 and the evader (E) left the arena (Wilson 95 % upper bound in the JSON). One batched match per
 policy and dynamics: arena b plays opponent b // episodes, episode k of every opponent from the
-same initial conditions. """
+same initial conditions.
+"""
 
 from __future__ import annotations
 
