@@ -171,6 +171,8 @@ def _fmt(v, pct: bool = False) -> str:
     if isinstance(v, str):
         return v
     if isinstance(v, dict):
+        if np.isnan(v["std"]):  # one seed: no spread to give
+            return _fmt(v["mean"], pct)
         return f"{v['mean']:.1f} ± {v['std']:.1f}" if pct else f"{v['mean']:.2f} ± {v['std']:.2f}"
     return f"{v:.1f}" if pct else f"{v:.2f}"
 

@@ -107,6 +107,7 @@ def test_seeds_pool_to_mean_and_std(benchmark, files):
     assert np.isnan(pools[("pursuer", "warm-up")]["vs_scripts"]["std"])  # one seed
     text = bench.markdown(bench.collect(*files), bench.pooled(bench.collect(*files)))
     assert "| pursuer | final | fsp | 0,1 | 0.68 ± 0.04 | 1/2+1/2 |" in text
+    assert "| pursuer | warm-up | any | 1 | 0.50 | 0/2 |" in text  # one seed: no ± nan
 
 
 def test_a_moved_run_is_named(benchmark, files, tmp_path):
