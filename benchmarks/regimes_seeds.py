@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import operator
 import sys
 from collections import defaultdict
 from pathlib import Path
@@ -79,16 +80,11 @@ def summarize(rows: list[dict], role: str, best: tuple[dict, dict]) -> dict:
     """One member's figures from its generalization rows (both dynamics)."""
     nominal = [r for r in rows if r["dynamics"] == "nominal"]
     registered = [r for r in nominal if r["opponent"].startswith("scripted:")]
-    if role == "pursuer":
-        ref = best[0]
-        at_best = [
-            r["in_fov_rate"] >= ref[r["opponent"]] for r in registered if r["opponent"] in ref
-        ]
-    else:
-        ref = best[1]
-        at_best = [
-            r["in_fov_rate"] < ref[r["opponent"]] for r in registered if r["opponent"] in ref
-        ]
+    # A pursuer matches the best script at least; an evader must hold a pursuer below it.
+    ref, good = (best[0], operator.ge) if role == "pursuer" else (best[1], operator.lt)
+    at_best = [
+        good(r["in_fov_rate"], ref[r["opponent"]]) for r in registered if r["opponent"] in ref
+    ]
     exits = [100 * r[SIDE[role]] for r in rows]
     flank = [r["in_fov_rate"] for r in nominal if r["opponent"] == "external:flank"]
     return {
@@ -112,6 +108,7 @@ def collect(
         run, member = d["target"].rsplit("@", 1)
         target_out = d.get(f"{member.split(':')[0]}_oob", float("nan"))
         payoffs[(str(Path(run)), member)].append((d["exploit_payoff"], 100 * target_out))
+    labels = {}  # run → (regime or variant label, seed), read once per run
     for f in gen_files:
         gen = _read(f, ("rows", "scripted_pursuers"))
         best = best_scripts(gen)
@@ -119,8 +116,11 @@ def collect(
         for r in gen["rows"]:
             groups[(r["run"], r["role"], r["member"])].append(r)
         for (run, role, member), rows in groups.items():
-            regime, seed = league_of(run)
-            regime = next((v for k, v in (variants or {}).items() if k in run), regime)
+            if run not in labels:
+                regime, seed = league_of(run)
+                regime = next((v for k, v in (variants or {}).items() if k in run), regime)
+                labels[run] = regime, seed
+            regime, seed = labels[run]
             if member == "iter0":  # the warm-up does not depend on the regime that follows it
                 regime = "any"
             key = (regime, seed, role, member)

@@ -3,6 +3,7 @@ resume, cross-evaluation against the scripted table, the CLI."""
 
 from __future__ import annotations
 
+import shutil
 from types import SimpleNamespace
 
 import jax
@@ -12,6 +13,7 @@ import pytest
 
 from agilepe.cli import main
 from agilepe.env import EnvConfig, PursuitEvasion, batch_reset
+from agilepe.env.pursuit_evasion import ADDED_STATE
 from agilepe.eval.crosseval import payoff_matrix, payoff_of_policies
 from agilepe.eval.table import scripted_table
 from agilepe.league.commands import load_league_config
@@ -22,6 +24,7 @@ from agilepe.policies.learned import LearnedPolicy, policy_params
 from agilepe.policies.networks import NetworkConfig
 from agilepe.policies.pool import MixedOpponent, PoolOpponent
 from agilepe.policies.scripted import resolve
+from agilepe.rl import checkpoint as C
 from agilepe.rl import ppo
 from agilepe.rl.config import PPOConfig
 from agilepe.rl.curriculum import Plateau
@@ -230,11 +233,6 @@ def _strip(tree, names):
 
 
 def test_a_league_written_before_the_sensing_window_resumes(fsp_run, tmp_path):
-    import shutil
-
-    from agilepe.env.pursuit_evasion import ADDED_STATE
-    from agilepe.rl import checkpoint as C
-
     _, path = fsp_run
     old = tmp_path / "old"
     shutil.copytree(path, old)

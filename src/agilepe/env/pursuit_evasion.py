@@ -222,8 +222,8 @@ class PursuitEvasion:
             params=params,
         )
         # A fresh window holds the initial state alone, so what it shows is the present.
-        d = drones
-        return self._perceive(state, self._opponent_geometry(state)[1], (d.pos, d.vel, d.quat))
+        seen = (drones.pos, drones.vel, drones.quat)
+        return self._perceive(state, self._opponent_geometry(state)[1], seen)
 
     # ----- geometry and perception -------------------------------------------------------
 
