@@ -109,10 +109,12 @@ class Runtime:
 
     def __init__(self, policy, cfg: FlightConfig, mocap, link, log=None, clock=None):
         """`policy`: an OnnxPolicy or a ScriptedRuntimePolicy (anything with `info` and a call
-        obs → (action, ctbr))."""
+        obs → (action, ctbr)); one with `solo = True` (the calibration manoeuvre) flies alone,
+        on the first body of `mocap.bodies`, which stands for every agent."""
         info = policy.info
         env_cfg = info.env_config
-        if len(cfg.mocap.bodies) != env_cfg.num_agents:
+        solo = getattr(policy, "solo", False)  # one vehicle: every agent is its own pose
+        if len(cfg.mocap.bodies) != env_cfg.num_agents and not solo:
             raise ConfigError(
                 f"mocap.bodies = {cfg.mocap.bodies!r} must name {env_cfg.num_agents} bodies "
                 "(one per agent, pursuers first)"
@@ -127,6 +129,10 @@ class Runtime:
         self.period = info.control_dt
         self.gravity = info.gravity
         self.bodies = list(cfg.mocap.bodies)
+        if solo:
+            if not self.bodies:
+                raise ConfigError("mocap.bodies is empty: name the vehicle's mocap body")
+            self.bodies = [self.bodies[0]] * env_cfg.num_agents
         self.estimator = Estimator(self.bodies, cfg.mocap.window)
         self.builder = ObservationBuilder(env_cfg, np.asarray(cfg.obstacles).reshape(-1, 4))
         self.safety = Safety(cfg.safety, env_cfg.arena)

@@ -77,9 +77,14 @@ class ScriptedRuntimePolicy:
 
 
 def load_policy(spec: str, env_cfg: EnvConfig | None = None):
-    """An exported ONNX file or `scripted:<name>`, behind the runtime's policy interface."""
+    """An exported ONNX file, `scripted:<name>` or `calibration[:…]` (the calibration
+    manoeuvre), behind the runtime's policy interface."""
     from agilepe.deploy.policy import OnnxPolicy
 
     if spec.startswith("scripted:"):
         return ScriptedRuntimePolicy(spec, env_cfg)
+    if spec.split(":")[0] == "calibration":
+        from agilepe.deploy.calibration_flight import CalibrationPolicy
+
+        return CalibrationPolicy(spec, env_cfg)
     return OnnxPolicy(spec)
