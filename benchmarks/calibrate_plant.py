@@ -79,27 +79,15 @@ def plant_adapter():
     return fly, ""
 
 
-def excitation(
-    duration: float, cfg: SimConfig, seed: int, yaw_hold: int, yaw_scale: float
-) -> np.ndarray:
-    """The stock excitation, its yaw command replaced by a slower one (see the docstring)."""
-    cmd = synthetic.excitation(duration, cfg.control_dt, seed, cfg.gravity)
-    if yaw_hold > 1:
-        # Each command of an excitation `yaw_hold` times shorter, held `yaw_hold` steps: the
-        # same doublet shapes, slow enough for a torque-limited yaw axis to follow.
-        slow = synthetic.excitation(duration / yaw_hold + 1.0, cfg.control_dt, seed + 1)
-        cmd[:, 3] = np.repeat(slow[:, 3], yaw_hold)[: len(cmd)]
-    cmd[:, 3] *= yaw_scale
-    return cmd
-
-
 def step1(args, fly) -> tuple[Calibration, dict]:
     """Fly the excitation on the plant, calibrate, write the config; the fit and the steps."""
     from agilepe.transfer.params import PlantConfig
 
     cfg = SimConfig()
     plant = args.plant
-    commands = excitation(args.duration, cfg, args.seed, args.yaw_hold, args.yaw_scale)
+    commands = synthetic.excitation(
+        args.duration, cfg.control_dt, args.seed, cfg.gravity, args.yaw_hold, args.yaw_scale
+    )
     # T (m/s²) goes to PX4's normalized thrust through the nominal airframe's hover thrust, as
     # the runtime sends it (the plant's exact one unless --plant-set changed the vehicle): the
     # fitted thrust gain is relative to it, and the report gives the hover thrust it implies.

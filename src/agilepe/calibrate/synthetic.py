@@ -112,15 +112,32 @@ PARAMETER_SETS: dict[str, TrueActuator] = {
 one slower and one faster with non-unit gains and per-channel λ."""
 
 
-def excitation(duration: float, control_dt: float, seed: int = 0, hover: float = G) -> np.ndarray:
+def excitation(
+    duration: float,
+    control_dt: float,
+    seed: int = 0,
+    hover: float = G,
+    yaw_hold: int = 1,
+    yaw_scale: float = 1.0,
+) -> np.ndarray:
     """A calibration flight's commands (K, 4) [T m/s², ωx, ωy, ωz rad/s], FLU, per control step.
 
     Body rates: doublets (+a then −a for as long, a up to 2 rad/s, 2–8 control steps each)
     separated by pauses, independently per axis: every doublet turns the vehicle back to
     where it began. Thrust: steps around hover (up to ±30 %), held 2–15 control steps. Sharp
     edges at many durations separate the delay (where a change starts) from λ (how it
-    rounds off) and the gain (how far it goes).
+    rounds off) and the gain (how far it goes). With `yaw_hold` > 1 the yaw column is a
+    `yaw_hold` times slower excitation (each command held that many steps), times
+    `yaw_scale`: a vehicle with little yaw torque follows that as a lag, where it would
+    turn the stock doublets into ramps.
     """
+    if yaw_hold > 1 or yaw_scale != 1.0:
+        out = excitation(duration, control_dt, seed, hover)
+        if yaw_hold > 1:
+            slow = excitation(duration / yaw_hold + 1.0, control_dt, seed + 1)
+            out[:, 3] = np.repeat(slow[:, 3], yaw_hold)[: len(out)]
+        out[:, 3] *= yaw_scale
+        return out
     rng = np.random.default_rng(seed)
     k = int(round(duration / control_dt))
     out = np.zeros((k, 4))

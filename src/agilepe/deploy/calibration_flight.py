@@ -67,20 +67,11 @@ def parse_spec(spec: str) -> dict:
 
 
 def deviations(duration: float, control_dt: float, gravity: float, opts: dict) -> np.ndarray:
-    """The excitation (K, 4) as offsets from hover [ΔT m/s², ωx, ωy, ωz rad/s].
-
-    With `yaw_hold` > 1 the yaw column is a `yaw_hold` times slower excitation (each command
-    held that many steps): a vehicle whose yaw torque is small follows it as a lag, not a ramp.
-    """
-    seed = opts["seed"]
-    cmd = excitation(duration, control_dt, seed, gravity)
-    hold = opts["yaw_hold"]
-    if hold > 1:
-        slow = excitation(duration / hold + 1.0, control_dt, seed + 1)
-        cmd[:, 3] = np.repeat(slow[:, 3], hold)[: len(cmd)]
-    cmd[:, 3] *= opts["yaw_scale"]
+    """The excitation (K, 4) as offsets from hover [ΔT m/s², ωx, ωy, ωz rad/s], × `scale`."""
+    o = opts
+    cmd = excitation(duration, control_dt, o["seed"], gravity, o["yaw_hold"], o["yaw_scale"])
     cmd[:, 0] -= gravity
-    return cmd * opts["scale"]
+    return cmd * o["scale"]
 
 
 class CalibrationPolicy:
