@@ -219,6 +219,31 @@ def test_mcap_flight_log_is_calibrated_from_mocap_poses(tmp_path):
     assert cal.hover_thrust[0] == pytest.approx(0.45 / true.thrust_gain, rel=0.05)
 
 
+def test_noisy_mocap_poses_widen_the_thrust_stencil(tmp_path, capsys):
+    from agilepe.calibrate.mcap import read_mcap
+
+    path = tmp_path / "noisy.mcap"
+    write_flight_log(flight("paper"), path, pose_noise=1e-3)  # 1 mm, a real mocap's noise
+    true, sub = SETS["paper"], flight("paper").cfg.sub_dt
+    # Neighbouring poses: the second difference is nearly all noise, and the fit refuses it.
+    with pytest.raises(CalibrationError, match="thrust: poor fit"):
+        calibrate(read_mcap(path, stride=1), sub, FAST)
+    rec = read_mcap(path)
+    assert any("5 poses apart" in n for n in rec.notes)
+    thrust = calibrate(rec, sub, FAST).shared["thrust"]
+    assert thrust.gain == pytest.approx(true.thrust_gain, rel=0.02)
+    # A wider average resolves delay and λ less apart; where the response starts rising on
+    # average (delay + λ) stays within two sub-steps of the truth.
+    centroid = thrust.delay + thrust.time_constant
+    assert centroid == pytest.approx(true.thrust_delay + true.smoothing[0], abs=2 * sub)
+    out = tmp_path / "x.yaml"
+    args = ["calibrate", str(path), "--out", str(out), "--bootstrap", "2", "--thrust-stride"]
+    assert main([*args, "1"]) == 2 and "thrust: poor fit" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as bad:
+        main([*args, "0"])
+    assert bad.value.code == 2 and "must be in [1, 64]" in capsys.readouterr().err
+
+
 def _with(rec, name, **change):
     """`rec` with one channel's fields replaced."""
     ch = rec.channels[name]

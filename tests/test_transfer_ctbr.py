@@ -95,3 +95,32 @@ def test_bad_commands_and_periods_are_refused():
 def test_importing_the_package_does_not_import_mujoco():
     code = "import sys, agilepe.transfer; assert 'mujoco' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_the_calibration_manoeuvre_flies_the_plant_through_the_runtime(tmp_path):
+    """`fly_calibration`: the runtime's hold-and-excite backend on the plant, its MCAP log
+    calibrated. The command link (3 ms) and the age of the pose a command was computed from
+    add to the plant's own rate-loop delay (17.6 ms open loop), so the rate delay is longer."""
+    from agilepe.calibrate.calibration import calibrate
+    from agilepe.calibrate.commands import read_recording
+    from agilepe.calibrate.fit import FitOptions
+    from agilepe.deploy.flightlog import read_log
+    from agilepe.sim.config import SimConfig
+    from agilepe.transfer.ctbr import fly_calibration
+
+    log = tmp_path / "plant.mcap"
+    end = fly_calibration(log, 20.0, "calibration:yaw_hold=4,yaw_scale=0.5")
+    assert end == {"phase": "landing", "events": []}
+    ticks = [r for r in read_log(log)[0] if r["sent"] == "rates"]
+    assert len(ticks) == round(20.0 / DT)
+    pos = np.array([r["pos"] for r in ticks])
+    assert np.abs(pos - (0.0, 0.0, 1.5)).max() < 0.5
+    rec = read_recording(log)
+    assert any("poses apart" in n and "1 pose" not in n for n in rec.notes)  # 1 mm mocap noise
+    cal = calibrate(rec, SimConfig().sub_dt, FitOptions(bootstrap=2))
+    plant_hover = PlantConfig().airframe.hover_thrust(G)
+    assert cal.hover_thrust[0] == pytest.approx(plant_hover, rel=0.05)
+    fits = cal.shared
+    assert fits["thrust"].gain == pytest.approx(1.0, abs=0.08)
+    assert 0.020 < fits["roll"].delay < 0.040
+    assert all(0.85 < fits[c].gain < 1.1 for c in ("roll", "pitch"))

@@ -23,8 +23,10 @@ def read_recording(
     gravity: float = 9.81,
     start: float | None = None,
     end: float | None = None,
+    thrust_stride: int | None = None,
 ) -> Recording:
-    """A PX4 ULog (.ulg) or an `agilepe deploy` MCAP log, told apart by their first bytes."""
+    """A PX4 ULog (.ulg) or an `agilepe deploy` MCAP log, told apart by their first bytes;
+    `thrust_stride` as `mcap.read_mcap`'s `stride` (an MCAP log's thrust stencil)."""
     from agilepe.calibrate import mcap, ulog
 
     path = Path(path)
@@ -35,7 +37,7 @@ def read_recording(
     if head.startswith(ulog.MAGIC):
         return ulog.read_ulog(path, hover_thrust, gravity, start, end)
     if head.startswith(mcap.MAGIC):
-        return mcap.read_mcap(path, gravity, start, end)
+        return mcap.read_mcap(path, gravity, start, end, thrust_stride)
     raise CalibrationError(
         f"{path}: neither a PX4 ULog (.ulg) nor an MCAP flight log (its first bytes are {head!r})"
     )
@@ -45,6 +47,7 @@ _positive = checked(float, lambda v: math.isfinite(v) and v > 0, "must be a posi
 _share = checked(float, lambda v: 0.0 <= v <= 1.0, "must be in [0, 1]")
 _time = checked(float, math.isfinite, "must be a finite number of seconds")
 _count = checked(int, lambda v: 0 <= v <= 10_000, "must be in [0, 10000]")
+_stride = checked(int, lambda v: 1 <= v <= 64, "must be in [1, 64]")
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
@@ -71,7 +74,9 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         min_r2=args.min_r2,
     )
     try:
-        rec = read_recording(args.log, args.hover_thrust, base.gravity, args.start, args.end)
+        rec = read_recording(
+            args.log, args.hover_thrust, base.gravity, args.start, args.end, args.thrust_stride
+        )
         cal = calibrate(rec, base.sub_dt, opts)
         write_config(cal, out, base)
         if fig is not None:
@@ -134,6 +139,12 @@ def add_command(sub) -> None:
         type=_count,
         default=d.bootstrap,
         help=f"bootstrap refits for the uncertainties (default {d.bootstrap})",
+    )
+    p.add_argument(
+        "--thrust-stride",
+        type=_stride,
+        help="MCAP log: poses between the three of each thrust sample (default: the narrowest "
+        "the pose noise allows)",
     )
     p.add_argument(
         "--min-r2",

@@ -16,6 +16,10 @@ to the command's effect, the mocap link's latency included (it shifts both ends 
 response's): the latency the simulator's delay window stands for, the runtime's compute,
 MAVLink and PX4 all inside it.
 
+Pose noise is the other enemy of the thrust: 1 mm of it, twice differenced at 62.5 Hz, is
+about 10 m/s² per sample. The three poses of a thrust sample are then taken several apart
+(`thrust_stride`), a wider average that the fit models exactly.
+
 Arrival times jitter with the network, and a position's second difference does not forgive
 it (1 ms at 4 m/s is 15 m/s² on one sample). Mocap frames come on a fixed lattice, so the
 arrival times are snapped to the lattice that fits them, when one does (`frame_lattice`).
@@ -72,10 +76,55 @@ def _quat_log_rate(qa: np.ndarray, qb: np.ndarray, dt: np.ndarray) -> np.ndarray
     return axis * (angle / dt)[:, None]
 
 
+def _thrust_samples(
+    tp: np.ndarray, pos: np.ndarray, quat: np.ndarray, gravity: float, k: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(times (N, 3), specific force along body z (N,)) from poses k apart: the second divided
+    difference of positions at (a, m, b) plus g, on the middle pose's body z axis."""
+    lo, mid, hi = slice(None, -2 * k), slice(k, -k), slice(2 * k, None)
+    a, m, b = tp[lo], tp[mid], tp[hi]
+    vel_left = (pos[mid] - pos[lo]) / (m - a)[:, None]
+    vel_right = (pos[hi] - pos[mid]) / (b - m)[:, None]
+    accel = (vel_right - vel_left) / ((b - a) / 2)[:, None]
+    specific = accel + np.array([0.0, 0.0, gravity])
+    z_body = frames.quat_rotate(quat[mid], np.array([0.0, 0.0, 1.0]))
+    return np.stack([a, m, b], -1), np.sum(specific * z_body, axis=-1)
+
+
+MAX_STRIDE = 8
+"""Widest thrust stencil `thrust_stride` picks (± 8 poses: ± 128 ms at 62.5 Hz)."""
+NOISE_SHARE = 0.1
+"""Largest share of the thrust samples' variance that pose noise may take at the picked stride."""
+
+
+def thrust_stride(tp: np.ndarray, pos: np.ndarray, quat: np.ndarray, gravity: float) -> int:
+    """The narrowest stencil whose thrust samples are mostly signal, not pose noise.
+
+    A second difference of positions k poses apart carries white pose noise of variance
+    N / k⁴ (N = 6 σ² / Δt⁴), while the thrust itself, held for tens of milliseconds, barely
+    changes between k = 1 and 2: so N ≈ (var₁ − var₂) / (1 − 1/16). The stride is the
+    smallest k whose noise N / k⁴ is at most `NOISE_SHARE` of its samples' variance. At 1 mm
+    mocap noise and 62.5 Hz the neighbours' samples are 97 % noise; a wider stencil is
+    modelled exactly as the wider average it is, so only resolution is given up."""
+    var = [np.var(_thrust_samples(tp, pos, quat, gravity, k)[1]) for k in (1, 2)]
+    noise = max(var[0] - var[1], 0.0) / (1.0 - 1.0 / 16.0)
+    for k in range(1, MAX_STRIDE + 1):
+        samples = _thrust_samples(tp, pos, quat, gravity, k)[1]
+        if len(samples) < 3 or noise / k**4 <= NOISE_SHARE * np.var(samples):
+            return k
+    return MAX_STRIDE
+
+
 def read_mcap(
-    path: str | Path, gravity: float = 9.81, start: float | None = None, end: float | None = None
+    path: str | Path,
+    gravity: float = 9.81,
+    start: float | None = None,
+    end: float | None = None,
+    stride: int | None = None,
 ) -> Recording:
-    """Calibration channels of an `agilepe deploy` flight log (times in the log's clock)."""
+    """Calibration channels of an `agilepe deploy` flight log (times in the log's clock);
+    `stride`: poses between the three of each thrust sample (1: neighbours; None: the
+    `thrust_stride` the poses' noise calls for)."""
     from agilepe.deploy.flightlog import read_log
 
     path = Path(path)
@@ -112,23 +161,15 @@ def read_mcap(
     fresh = np.concatenate([[True], np.diff(tp) > 1e-6])
     tp, pos, quat = tp[fresh], pos[fresh], quat[fresh]
     quat = quat / np.linalg.norm(quat, axis=-1, keepdims=True)
-    a, m, b = tp[:-2], tp[1:-1], tp[2:]
-    omega = _quat_log_rate(quat[:-2], quat[2:], b - a)
-    vel_left = (pos[1:-1] - pos[:-2]) / (m - a)[:, None]
-    vel_right = (pos[2:] - pos[1:-1]) / (b - m)[:, None]
-    accel = (vel_right - vel_left) / ((b - a) / 2)[:, None]
-    specific = accel + np.array([0.0, 0.0, gravity])
-    z_body = frames.quat_rotate(quat[1:-1], np.array([0.0, 0.0, 1.0]))
-    thrust = np.sum(specific * z_body, axis=-1)
+    omega = _quat_log_rate(quat[:-2], quat[2:], tp[2:] - tp[:-2])
+    rate_t = np.stack([tp[:-2], tp[2:]], -1)
+    k = thrust_stride(tp, pos, quat, gravity) if stride is None else stride
+    thrust_t, thrust = _thrust_samples(tp, pos, quat, gravity, k)
     channels = {
-        "thrust": Channel(
-            "thrust", t_cmd, ctbr[:, 0], np.stack([a, m, b], -1), thrust, kind="second_difference"
-        )
+        "thrust": Channel("thrust", t_cmd, ctbr[:, 0], thrust_t, thrust, kind="second_difference")
     }
     for i, name in enumerate(("roll", "pitch", "yaw")):
-        channels[name] = Channel(
-            name, t_cmd, ctbr[:, 1 + i], np.stack([a, b], -1), omega[:, i], kind="mean"
-        )
+        channels[name] = Channel(name, t_cmd, ctbr[:, 1 + i], rate_t, omega[:, i], kind="mean")
     hover, source = None, ""
     px4 = np.array([r.get("thrust_px4", np.nan) for r in rows], float)
     ok = np.isfinite(px4) & (ctbr[:, 0] > 0.5 * gravity) & (px4 > 0) & (px4 < 1)
@@ -146,5 +187,7 @@ def read_mcap(
             f"pose times snapped to a {1 / period:.4g} Hz frame lattice"
             if period
             else "no mocap frame lattice found: pose times as they arrived (jitter hurts thrust)",
+            f"thrust from positions {k} pose{'s' if k > 1 else ''} apart"
+            + (" (the stride the pose noise calls for)" if stride is None else ""),
         ),
     )

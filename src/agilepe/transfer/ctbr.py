@@ -7,9 +7,15 @@ sent and is picked up at the next physics step, as `PlantVehicle` does. Nothing 
 position or attitude loop around it: the excitation's doublets return the attitude to about
 where it began, and the plant has no ground or walls, so drift is harmless (drag acts at the
 centre of mass and never on the body rates).
+
+`fly_calibration` flies the calibration manoeuvre the way a user flies it on a field: through
+the deployment runtime (`agilepe deploy --policy calibration`), with mocap, the hold loop and
+an MCAP log, which `agilepe calibrate` then reads.
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 
@@ -68,3 +74,68 @@ def fly_ctbr(
         rates[i] = plant.omega[0]
         thrust[i] = plant.thrust[0]
     return np.arange(1, n + 1) * dt, rates, thrust
+
+
+def fly_calibration(
+    log: str | Path,
+    seconds: float,
+    spec: str = "calibration",
+    cfg: PlantConfig | None = None,
+    seed: int = 0,
+    hover_thrust: float | None = None,
+    start: tuple[float, float, float] = (0.0, 0.0, 1.5),
+) -> dict:
+    """The calibration manoeuvre (`agilepe deploy --policy SPEC`) flown on the plant through
+    the deployment runtime, logged to `log` (MCAP) as on a field: mocap poses at the plant's
+    rate, noise and latency, the runtime's hold and excitation, PX4's side behind the link's
+    latency. `hover_thrust`: the runtime's (PX4-normalized; the plant's exact one by default).
+    Returns the runtime's phase at the end and its safety events."""
+    from agilepe.deploy.calibration_flight import CalibrationPolicy
+    from agilepe.deploy.flightlog import FlightLog
+    from agilepe.deploy.runtime import FlightConfig, MocapConfig, Runtime
+    from agilepe.transfer.flight import T0, Clock
+    from agilepe.transfer.mujoco_plant import MujocoPlant
+    from agilepe.transfer.vehicle import Mocap, PlantVehicle
+
+    policy = CalibrationPolicy(spec)
+    sim_cfg = policy.info.env_config.sim
+    cfg = cfg or PlantConfig()
+    plant = MujocoPlant(cfg, n=1, gravity=sim_cfg.gravity, seed=seed)
+    yaw = 0.0
+    plant.reset(np.array([start]))
+    clock = Clock()
+    mocap = Mocap(plant, cfg.mocap, [1], clock, seed=seed + 1)
+    vehicle = PlantVehicle(plant, 0, clock, sim_cfg)
+    hover = plant.airframe.hover_thrust(sim_cfg.gravity) if hover_thrust is None else hover_thrust
+    flight = FlightConfig(
+        hover_thrust=hover,
+        start=tuple(start),
+        start_yaw=yaw,
+        duration=seconds,
+        settle=0.5,
+        preflight_stream=0.1,
+        mocap=MocapConfig(bodies=(1,)),
+    )
+    out = FlightLog(log, {"role": policy.info.role, "policy": spec})
+    runtime = Runtime(policy, flight, mocap.feed(), vehicle, log=out, clock=clock)
+    period = sim_cfg.control_dt
+    per_tick = round(period / cfg.physics_dt)
+    flown = False
+    try:
+        for tick in range(round((seconds + 30.0) / period)):
+            clock.t = T0 + tick * period
+            runtime.tick(clock.t)
+            flown |= runtime.phase == "policy"
+            if runtime.phase == "done" or (flown and runtime.phase != "policy"):
+                break
+            for _ in range(per_tick):
+                plant.step(1)
+                clock.t = T0 + plant.time
+                mocap.update(clock.t)
+                vehicle.update(clock.t)
+    finally:
+        out.close()
+    return {
+        "phase": runtime.phase,
+        "events": [f"{e.fault}: {e.detail}" for e in runtime.safety.events],
+    }
