@@ -93,17 +93,30 @@ def step1(args, fly) -> tuple[Calibration, dict]:
     # fitted thrust gain is relative to it, and the report gives the hover thrust it implies.
     hover = PlantConfig().airframe.hover_thrust(cfg.gravity)
     t0 = time.perf_counter()
-    t, rates, thrust = fly(commands, cfg.control_dt, args.seed, cfg=plant, hover_thrust=hover)
-    flown = time.perf_counter() - t0
-    command_t = np.arange(len(commands)) * cfg.control_dt
-    how = "the nominal airframe's map" if args.plant_set else "the plant's exact map"
-    rec = from_arrays("MuJoCo plant", command_t, commands, t, rates, thrust, hover, how)
+    if args.via_runtime:
+        from agilepe.calibrate.commands import read_recording
+        from agilepe.transfer.ctbr import fly_calibration
+
+        log = Path(args.out).with_suffix(".mcap")
+        o = f"seed={args.seed},yaw_hold={args.yaw_hold},yaw_scale={args.yaw_scale}"
+        end = fly_calibration(log, args.duration, f"calibration:{o}", plant, args.seed, hover)
+        if end["events"]:
+            raise RuntimeError(f"the calibration flight was cut short: {end['events']}")
+        flown = time.perf_counter() - t0
+        rec = read_recording(log)
+    else:
+        t, rates, thrust = fly(commands, cfg.control_dt, args.seed, cfg=plant, hover_thrust=hover)
+        flown = time.perf_counter() - t0
+        command_t = np.arange(len(commands)) * cfg.control_dt
+        how = "the nominal airframe's map" if args.plant_set else "the plant's exact map"
+        rec = from_arrays("MuJoCo plant", command_t, commands, t, rates, thrust, hover, how)
     opts = FitOptions(bootstrap=args.bootstrap, seed=args.seed)
     cal = calibrate(rec, cfg.sub_dt, opts)
     write_config(cal, args.out)
     extra = {
         "plant": {"set": args.plant_set, "command_latency": plant.command_latency},
         "excitation": {
+            "via_runtime": args.via_runtime,
             "duration": args.duration,
             "seed": args.seed,
             "yaw_hold": args.yaw_hold,
@@ -347,6 +360,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--bootstrap", type=int, default=50)
     ap.add_argument("--yaw-hold", type=int, default=4, help="control steps per yaw command")
     ap.add_argument("--yaw-scale", type=float, default=0.5, help="yaw command amplitude factor")
+    ap.add_argument(
+        "--via-runtime",
+        action="store_true",
+        help="fly the excitation as `agilepe deploy --policy calibration` (hold loop, mocap, "
+        "MCAP log) and calibrate from the log, as on a field; default: open loop, ideal sensors",
+    )
     ap.add_argument("--train", action="store_true", help="also run steps 2 and 3")
     ap.add_argument("--frames", type=int, default=3_000_000, help="training frames per run")
     ap.add_argument("--preset", default="quick", choices=("quick", "paper"))
