@@ -20,12 +20,14 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import jax.numpy as jnp
 import numpy as np
 
 from agilepe.calibrate.synthetic import excitation
 from agilepe.config import ConfigError
 from agilepe.deploy.scripted import ScriptedRuntimePolicy
 from agilepe.env import EnvConfig
+from agilepe.sim.commands import ctbr_to_action
 
 PREFIX = "calibration"
 """The policy spec's name."""
@@ -103,7 +105,5 @@ class CalibrationPolicy:
         _, ctbr = self.hold(obs)
         cmd = np.clip(ctbr + self.offsets[self.tick % len(self.offsets)], self._lo, self._hi)
         self.tick += 1
-        s = self._sim
-        thrust01 = (cmd[0] - s.thrust_min) / (s.thrust_max - s.thrust_min)
-        action = np.concatenate([[2.0 * thrust01 - 1.0], cmd[1:] / np.asarray(s.rate_max)])
-        return action.astype(np.float32), cmd.astype(np.float32)
+        action = ctbr_to_action(jnp.float32(cmd[0]), jnp.asarray(cmd[1:]), self._sim)
+        return np.asarray(action, np.float32), cmd.astype(np.float32)
