@@ -89,7 +89,8 @@ def fly_calibration(
     the deployment runtime, logged to `log` (MCAP) as on a field: mocap poses at the plant's
     rate, noise and latency, the runtime's hold and excitation, PX4's side behind the link's
     latency. `hover_thrust`: the runtime's (PX4-normalized; the plant's exact one by default).
-    Returns the runtime's phase at the end and its safety events."""
+    Returns the runtime's phase when the manoeuvre ended (`landing` once it has flown all of
+    `seconds`) and its safety events."""
     from agilepe.deploy.calibration_flight import CalibrationPolicy
     from agilepe.deploy.flightlog import FlightLog
     from agilepe.deploy.runtime import FlightConfig, MocapConfig, Runtime
@@ -101,8 +102,7 @@ def fly_calibration(
     sim_cfg = policy.info.env_config.sim
     cfg = cfg or PlantConfig()
     plant = MujocoPlant(cfg, n=1, gravity=sim_cfg.gravity, seed=seed)
-    yaw = 0.0
-    plant.reset(np.array([start]))
+    plant.reset(np.array([start]))  # level, facing +x (yaw 0)
     clock = Clock()
     mocap = Mocap(plant, cfg.mocap, [1], clock, seed=seed + 1)
     vehicle = PlantVehicle(plant, 0, clock, sim_cfg)
@@ -110,7 +110,7 @@ def fly_calibration(
     flight = FlightConfig(
         hover_thrust=hover,
         start=tuple(start),
-        start_yaw=yaw,
+        start_yaw=0.0,
         duration=seconds,
         settle=0.5,
         preflight_stream=0.1,
