@@ -1,7 +1,7 @@
 """The calibration manoeuvre as a runtime backend: `agilepe deploy --policy calibration`.
 
 It holds the start pose (the `hover` script on the runtime's own observation, position and
-heading feedback) and adds the calibration excitation of `agilepe.calibrate.synthetic` on
+heading feedback) and adds the calibration excitation (`agilepe.sim.maneuvers.excitation`) on
 top: rate doublets per axis and thrust steps around hover. The runtime then flies it like any
 policy, through its safety layer (geofence, tilt, mocap and link checks, the operator's
 keys), and its MCAP log is what `agilepe calibrate LOG` reads: the commands sent against the
@@ -23,11 +23,11 @@ from dataclasses import replace
 import jax.numpy as jnp
 import numpy as np
 
-from agilepe.calibrate.synthetic import excitation
 from agilepe.config import ConfigError
 from agilepe.deploy.scripted import ScriptedRuntimePolicy
 from agilepe.env import EnvConfig
 from agilepe.sim.commands import ctbr_to_action
+from agilepe.sim.maneuvers import excitation
 
 PREFIX = "calibration"
 """The policy spec's name."""

@@ -1,4 +1,6 @@
-"""Scripted CTBR test flights (hover, thrust step, roll flip, yaw spin) and their measurements."""
+"""Scripted CTBR test flights (hover, thrust step, roll flip, yaw spin) and their measurements,
+and the calibration excitation (`excitation`) that `agilepe calibrate` fits and the runtime's
+calibration manoeuvre flies."""
 
 from __future__ import annotations
 
@@ -11,7 +13,7 @@ import numpy as np
 
 from agilepe.sim import drone
 from agilepe.sim import quaternion as Q
-from agilepe.sim.config import SimConfig
+from agilepe.sim.config import G, SimConfig
 from agilepe.sim.randomization import describe
 
 MANEUVERS = ("hover", "thrust step", "roll flip", "yaw spin")
@@ -159,3 +161,48 @@ def summary(log: FlightLog, cfg: SimConfig) -> list[dict]:
             )
         rows.append(row)
     return rows
+
+
+def excitation(
+    duration: float,
+    control_dt: float,
+    seed: int = 0,
+    hover: float = G,
+    yaw_hold: int = 1,
+    yaw_scale: float = 1.0,
+) -> np.ndarray:
+    """A calibration flight's commands (K, 4) [T m/s², ωx, ωy, ωz rad/s], FLU, per control step.
+
+    Body rates: doublets (+a then −a for as long, a up to 2 rad/s, 2–8 control steps each)
+    separated by pauses, independently per axis: every doublet turns the vehicle back to
+    where it began. Thrust: steps around hover (up to ±30 %), held 2–15 control steps. Sharp
+    edges at many durations separate the delay (where a change starts) from λ (how it
+    rounds off) and the gain (how far it goes). With `yaw_hold` > 1 the yaw column is a
+    `yaw_hold` times slower excitation (each command held that many steps), times
+    `yaw_scale`: a vehicle with little yaw torque follows that as a lag, where it would
+    turn the stock doublets into ramps.
+    """
+    if yaw_hold > 1 or yaw_scale != 1.0:
+        out = excitation(duration, control_dt, seed, hover)
+        if yaw_hold > 1:
+            slow = excitation(duration / yaw_hold + 1.0, control_dt, seed + 1)
+            out[:, 3] = np.repeat(slow[:, 3], yaw_hold)[: len(out)]
+        out[:, 3] *= yaw_scale
+        return out
+    rng = np.random.default_rng(seed)
+    k = int(round(duration / control_dt))
+    out = np.zeros((k, 4))
+    out[:, 0] = hover
+    i = 0
+    while i < k:
+        hold = int(rng.integers(2, 16))
+        out[i : i + hold, 0] = hover * (1.0 + rng.uniform(-0.3, 0.3))
+        i += hold
+    for axis in range(1, 4):
+        i = int(rng.integers(0, 8))
+        while i < k:
+            h, a = int(rng.integers(2, 9)), rng.uniform(0.5, 2.0) * rng.choice([-1.0, 1.0])
+            out[i : i + h, axis] = a
+            out[i + h : i + 2 * h, axis] = -a
+            i += 2 * h + int(rng.integers(1, 10))
+    return out
