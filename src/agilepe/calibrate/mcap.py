@@ -106,6 +106,8 @@ def thrust_stride(tp: np.ndarray, pos: np.ndarray, quat: np.ndarray, gravity: fl
     smallest k whose noise N / k⁴ is at most `NOISE_SHARE` of its samples' variance. At 1 mm
     mocap noise and 62.5 Hz the neighbours' samples are 97 % noise; a wider stencil is
     modelled exactly as the wider average it is, so only resolution is given up."""
+    if len(tp) < 7:  # too few poses to compare two strides (the fit refuses such a log anyway)
+        return 1
     var = [np.var(_thrust_samples(tp, pos, quat, gravity, k)[1]) for k in (1, 2)]
     noise = max(var[0] - var[1], 0.0) / (1.0 - 1.0 / 16.0)
     for k in range(1, MAX_STRIDE + 1):
