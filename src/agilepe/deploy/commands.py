@@ -241,7 +241,10 @@ def add_commands(sub) -> None:
 
     p = sub.add_parser("deploy", help="fly an exported policy on a PX4 vehicle (onboard runtime)")
     p.add_argument(
-        "--policy", required=True, help="ONNX file from `agilepe export`, or scripted:<name>"
+        "--policy",
+        required=True,
+        help="ONNX file from `agilepe export`, scripted:<name>, or calibration[:KEY=VALUE,...] "
+        "(the calibration manoeuvre for `agilepe calibrate`)",
     )
     p.add_argument("--env-config", help="env YAML a scripted policy observes (default env)")
     p.add_argument("--config", help="flight YAML (FlightConfig; fields not given keep defaults)")
