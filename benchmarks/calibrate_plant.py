@@ -85,9 +85,6 @@ def step1(args, fly) -> tuple[Calibration, dict]:
 
     cfg = SimConfig()
     plant = args.plant
-    commands = synthetic.excitation(
-        args.duration, cfg.control_dt, args.seed, cfg.gravity, args.yaw_hold, args.yaw_scale
-    )
     # T (m/s²) goes to PX4's normalized thrust through the nominal airframe's hover thrust, as
     # the runtime sends it (the plant's exact one unless --plant-set changed the vehicle): the
     # fitted thrust gain is relative to it, and the report gives the hover thrust it implies.
@@ -105,6 +102,9 @@ def step1(args, fly) -> tuple[Calibration, dict]:
         flown = time.perf_counter() - t0
         rec = read_recording(log)
     else:
+        commands = synthetic.excitation(
+            args.duration, cfg.control_dt, args.seed, cfg.gravity, args.yaw_hold, args.yaw_scale
+        )
         t, rates, thrust = fly(commands, cfg.control_dt, args.seed, cfg=plant, hover_thrust=hover)
         flown = time.perf_counter() - t0
         command_t = np.arange(len(commands)) * cfg.control_dt

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -38,6 +39,8 @@ OPTIONS = {
     "yaw_scale": (float, 0.0, 1.0),
 }
 """Spec options: type and the closed range each may take (`scale` and `yaw_scale` > 0)."""
+_to_action = jax.jit(ctbr_to_action, static_argnums=2)
+"""The one CTBR → action map, compiled: eager it costs 0.18 ms of every 16 ms tick, 0.04 ms so."""
 LENGTH = 600.0
 """Seconds of excitation generated; a longer flight repeats it."""
 
@@ -105,5 +108,5 @@ class CalibrationPolicy:
         _, ctbr = self.hold(obs)
         cmd = np.clip(ctbr + self.offsets[self.tick % len(self.offsets)], self._lo, self._hi)
         self.tick += 1
-        action = ctbr_to_action(jnp.float32(cmd[0]), jnp.asarray(cmd[1:]), self._sim)
+        action = _to_action(jnp.float32(cmd[0]), jnp.asarray(cmd[1:]), self._sim)
         return np.asarray(action, np.float32), cmd.astype(np.float32)

@@ -94,7 +94,7 @@ def fly_calibration(
     from agilepe.deploy.calibration_flight import CalibrationPolicy
     from agilepe.deploy.flightlog import FlightLog
     from agilepe.deploy.runtime import FlightConfig, MocapConfig, Runtime
-    from agilepe.transfer.flight import T0, Clock
+    from agilepe.transfer.flight import T0, Clock, advance, physics_steps_per_tick
     from agilepe.transfer.mujoco_plant import MujocoPlant
     from agilepe.transfer.vehicle import Mocap, PlantVehicle
 
@@ -119,7 +119,7 @@ def fly_calibration(
     out = FlightLog(log, {"role": policy.info.role, "policy": spec})
     runtime = Runtime(policy, flight, mocap.feed(), vehicle, log=out, clock=clock)
     period = sim_cfg.control_dt
-    per_tick = round(period / cfg.physics_dt)
+    per_tick = physics_steps_per_tick(cfg, period)
     flown = False
     try:
         for tick in range(round((seconds + 30.0) / period)):
@@ -128,11 +128,7 @@ def fly_calibration(
             flown |= runtime.phase == "policy"
             if runtime.phase == "done" or (flown and runtime.phase != "policy"):
                 break
-            for _ in range(per_tick):
-                plant.step(1)
-                clock.t = T0 + plant.time
-                mocap.update(clock.t)
-                vehicle.update(clock.t)
+            advance(plant, per_tick, clock, mocap, [vehicle])
     finally:
         out.close()
     return {

@@ -141,11 +141,7 @@ def fly(
         for k in range(a)
     ]
     period = sim_cfg.control_dt
-    per_tick = round(period / plant_cfg.physics_dt)
-    if abs(per_tick * plant_cfg.physics_dt - period) > 1e-9:
-        raise ValueError(
-            f"physics_dt = {plant_cfg.physics_dt} must divide the control period {period}"
-        )
+    per_tick = physics_steps_per_tick(plant_cfg, period)
     rows: dict[str, list] = {"pos": [], "quat": [], "vel": [], "action": []}
     stopped = np.zeros(a, bool)
     tick = 0
@@ -165,12 +161,7 @@ def fly(
         elif now > handover + 2 * period:
             stopped = np.array([rt.phase != "policy" for rt in runtimes])
             break
-        for _ in range(per_tick):
-            plant.step(1)
-            t = clock.t = T0 + plant.time
-            mocap.update(t)
-            for v in vehicles:
-                v.update(t)
+        advance(plant, per_tick, clock, mocap, vehicles)
         tick += 1
         if rows["action"] and _terminal(env, plant.pos, cyl):
             break
@@ -187,6 +178,28 @@ def fly(
         stopped=stopped,
         events=_events(runtimes, vehicles, handover),
     )
+
+
+def physics_steps_per_tick(plant_cfg: PlantConfig, period: float) -> int:
+    """Physics steps per control period (ValueError unless `physics_dt` divides it)."""
+    per_tick = round(period / plant_cfg.physics_dt)
+    if per_tick < 1 or abs(per_tick * plant_cfg.physics_dt - period) > 1e-9:
+        raise ValueError(
+            f"physics_dt = {plant_cfg.physics_dt} must divide the control period {period}"
+        )
+    return per_tick
+
+
+def advance(
+    plant: MujocoPlant, steps: int, clock: Clock, mocap: Mocap, vehicles: list[PlantVehicle]
+) -> None:
+    """`steps` physics steps, the shared clock, the mocap and every vehicle's PX4 side with them."""
+    for _ in range(steps):
+        plant.step(1)
+        t = clock.t = T0 + plant.time
+        mocap.update(t)
+        for v in vehicles:
+            v.update(t)
 
 
 def _terminal(env: PursuitEvasion, pos: np.ndarray, cyl: np.ndarray) -> bool:
