@@ -9,7 +9,8 @@ script of the other role in both perceptions (`limited`, `omniscient`), plus opp
 here and nowhere else: four evaders (`external:jink`, random headings every 0.4–1.2 s at full
 speed; `external:flank`, which flies to a point behind the pursuer's camera: the paper's dash
 into the rear hemisphere; `external:bob`, which climbs and dives out of the cone;
-`external:quarter`, which circles into the pursuer's rear quarter and holds it there) and two
+`external:quarter`, which circles into the pursuer's rear quarter and holds it there;
+`external:orbit`, which circles the pursuer 1.2–2.5 m off and reverses at random) and two
 pursuers (`external:lead`, lead pursuit 1.4× faster than the registered pursuers;
 `external:sentry`, an omniscient turret at the arena centre), at nominal and at fully
 randomized dynamics. The best scripted pursuer's row is the baseline the targets compare with.
@@ -107,6 +108,29 @@ def quarter(ctx: S.Ctx, view, mem, key, speed):
     return S.fly_velocity(ctx, view, mem, v, speed, S.watch_heading(view, mem, threat, known))
 
 
+def orbit(ctx: S.Ctx, view, mem, key, speed):
+    """Circle the pursuer at full speed, watching it, 1.2–2.5 m off; every 1–3 s a new
+    radius and a fresh draw of the direction (so it reverses about every other time)."""
+    k_dir, k_r, k_t = jax.random.split(key, 3)
+    due = (mem.timer >= mem.waypoint[2]) | (mem.timer <= 0.0)
+    fresh = jnp.array(
+        [
+            jnp.where(jax.random.bernoulli(k_dir), 1.0, -1.0),
+            jax.random.uniform(k_r, (), minval=1.2, maxval=2.5),
+            mem.timer + jax.random.uniform(k_t, (), minval=1.0, maxval=3.0),
+        ]
+    )
+    wp = jnp.where(due, fresh, mem.waypoint)
+    threat, t_vel, _, known = nearest_opponent(view)
+    radial = unit((view.pos - threat) * FLAT)
+    tangent = wp[0] * jnp.array([-radial[1], radial[0], 0.0])
+    gap = wp[1] - jnp.linalg.norm((view.pos - threat) * FLAT)
+    v = speed * tangent + 1.5 * gap * radial + t_vel * FLAT + S.cruise_velocity(ctx, view)
+    v = jnp.where(known, v, S.goto_velocity(ctx, view, mem.home, jnp.zeros(3)))
+    mem = mem.replace(waypoint=wp)
+    return S.fly_velocity(ctx, view, mem, v, speed, S.watch_heading(view, mem, threat, known))
+
+
 def lead(ctx: S.Ctx, view, mem, key, speed):
     """Lead pursuit at 1.4× the registered pursuers' speed: fly at where the target will be
     after the time to go (up to 1 s), hold the standoff, camera on the target."""
@@ -151,6 +175,7 @@ EXTERNAL_EVADERS = (
     External("flank", "evader", "omniscient", fn=flank),
     External("bob", "evader", "limited", fn=bob),
     External("quarter", "evader", "limited", fn=quarter),
+    External("orbit", "evader", "limited", fn=orbit),
 )
 EXTERNAL_PURSUERS = (
     External("lead", "pursuer", "limited", fn=lead),

@@ -70,3 +70,23 @@ def test_members_pick_the_warm_up_the_final_or_both(gen):
     assert gen.chosen(names, ("final",)) == ["refined"]
     assert gen.chosen(names, ("iter0",)) == ["iter0"]
     assert gen.chosen(["iter0"], ("iter0", "final")) == ["iter0"]  # a league with no rounds yet
+
+
+def test_orbit_circles_a_still_pursuer_at_its_radius(gen):
+    """Against a pursuer that holds its spawn, `external:orbit` sweeps round it 1.2–2.5 m off
+    and changes direction; `hover`, the same scene, sweeps nothing (the test can fail)."""
+    orbit = next(e for e in gen.EXTERNAL_EVADERS if e.name == "orbit")
+    still = ScriptedPolicy("hover", "pursuer", "omniscient")
+    swept = {}
+    for name, evader in (("orbit", orbit), ("hover", resolve("scripted:hover"))):
+        r = play(ENV, still, evader, jax.random.PRNGKey(5), 16, record=16)
+        rel = r["trajectory"]["pos"][:, 125:, 1, :2] - r["trajectory"]["pos"][:, 125:, 0, :2]
+        step = np.diff(np.unwrap(np.arctan2(rel[..., 1], rel[..., 0]), axis=1), axis=1)
+        swept[name] = (np.abs(step).sum(axis=1), np.linalg.norm(rel, axis=-1), step)
+        assert not np.any(r["evader_oob"] | r["pursuer_oob"])
+    total, dist, step = swept["orbit"]
+    assert np.all(total > 2 * np.pi), total  # at least one full turn in the 18 s after settling
+    assert 1.0 < np.median(dist) < 2.7, np.median(dist)
+    reverses = np.mean(np.any(step > 0.01, axis=1) & np.any(step < -0.01, axis=1))
+    assert reverses > 0.5, reverses
+    assert np.all(swept["hover"][0] < 0.5), swept["hover"][0]
