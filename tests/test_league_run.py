@@ -14,7 +14,8 @@ import pytest
 from agilepe.cli import main
 from agilepe.env import EnvConfig, PursuitEvasion, batch_reset
 from agilepe.env.pursuit_evasion import ADDED_STATE
-from agilepe.eval.crosseval import payoff_matrix, payoff_of_policies
+from agilepe.eval.crosseval import leavers, leavers_line, payoff_matrix, payoff_of_policies
+from agilepe.eval.match import play
 from agilepe.eval.table import scripted_table
 from agilepe.league.commands import load_league_config
 from agilepe.league.matchmaking import WinRates, sampling_probs
@@ -281,10 +282,47 @@ def test_batched_crosseval_matches_pair_by_pair_matches(fsp_run):
     np.testing.assert_allclose(batched["matrix"], looped["matrix"], atol=1e-6)
     assert batched["rows"] == looped["rows"] and batched["cols"] == looped["cols"]
     assert 0.0 <= batched["nash"]["value"] <= 1.0
+    # Who left the arena, per pair: the batched block against one pair's own match.
+    left = {k: np.asarray(v) for k, v in batched["left"].items()}
+    assert left["pursuer"].shape == left["evader"].shape == (ppool.size, epool.size)
+    i, j = ppool.size - 1, epool.size - 1
+    nominal = env.default_params().replace(randomization=np.float32(0.0))  # as payoff_matrix
+    r = play(
+        env,
+        ps[i][1],
+        es[j][1],
+        jax.random.PRNGKey(3),
+        6,
+        pursuer_params=ps[i][2],
+        evader_params=es[j][2],
+        env_params=nominal,
+    )
+    assert float(np.mean(r["in_fov_rate"])) == pytest.approx(batched["matrix"][i][j], abs=1e-6)
+    for role in ("pursuer", "evader"):
+        assert left[role][i, j] == pytest.approx(np.mean(r[f"{role}_oob"]))
     assert main(["crosseval", str(path), "--episodes", "4", "--out", str(tmp_path / "x")]) == 0
     assert (tmp_path / "x" / "payoff.png").exists() and (tmp_path / "x" / "payoff.csv").exists()
     assert main(["report", str(path)]) == 0
     assert "pursuer k vs scripted:flee" in (path / "report.md").read_text()
+
+
+def test_leavers_names_the_members_that_mostly_leave_the_arena():
+    """A member is named by the share of its episodes in which it left, over its row or column."""
+    result = {
+        "rows": ["iter0", "refined"],
+        "cols": ["iter0", "exploit1", "scripted:evaders"],
+        "left": {
+            "pursuer": [[0.0, 0.0], [0.5, 0.1]],  # refined: 0.3 over its row
+            "evader": [[0.0, 1.0], [0.02, 0.9]],  # exploit1: 0.95 over its column
+        },
+    }
+    assert leavers(result) == [
+        ("pursuer", "refined", pytest.approx(0.3)),
+        ("evader", "exploit1", pytest.approx(0.95)),
+    ]
+    assert "evader exploit1 (95 %)" in leavers_line(result)
+    calm = {**result, "left": {"pursuer": [[0.0, 0.0]] * 2, "evader": [[0.0, 0.2]] * 2}}
+    assert leavers(calm) == [] and leavers_line(calm) is None
 
 
 def test_payoff_of_scripted_members_equals_the_scripted_table(env):

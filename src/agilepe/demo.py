@@ -62,7 +62,7 @@ def write_case_studies(out: Path, env, pools: dict, result: dict, seed: int) -> 
 def cmd_demo(args: argparse.Namespace) -> int:
     """Train (or continue) the demo league, then report, cross-evaluate and draw a replay."""
     from agilepe.eval.commands import write_replay
-    from agilepe.eval.crosseval import write_outputs
+    from agilepe.eval.crosseval import leavers_line, write_outputs
     from agilepe.eval.match import play
     from agilepe.league.commands import (
         MAX_EPISODES,
@@ -143,6 +143,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         f"\nmeta-game Nash value {n['value']:.3f} (pursuer support "
         f"{', '.join(n['pursuer_support'])}; evader support {', '.join(n['evader_support'])})"
     )
+    if (line := leavers_line(cross)) is not None:
+        print(line)
     print(f"\nheatmap: {files[-1]}   replay: {replay}   report: {out}/report.md")
     print(f"case studies: {figure}   interactive 3-D replay: {page}")
     print(f"logs: {out}/metrics.jsonl, TensorBoard: {out}/tb")

@@ -70,6 +70,10 @@ def payoff_matrix(
         mesh=mesh,
     )
     block = _mean_by(r["in_fov_rate"], pi * E + ei, P * E).reshape(P, E)
+    left = {
+        role: _mean_by(r[f"{role}_oob"].astype(np.float64), pi * E + ei, P * E).reshape(P, E)
+        for role in ("pursuer", "evader")
+    }
     rows = [m["name"] for m in p_pool.members()]
     cols = [m["name"] for m in e_pool.members()]
     matrix = np.full(
@@ -123,6 +127,7 @@ def payoff_matrix(
         "cols": cols,
         "matrix": matrix.tolist(),
         "episodes": episodes,
+        "left": {role: m.tolist() for role, m in left.items()},
         "nash": {
             "value": nash.value,
             "pursuer_strategy": nash.row_strategy.tolist(),
@@ -131,6 +136,33 @@ def payoff_matrix(
             "evader_support": [cols[i] for i in nash.col_support],
         },
     }
+
+
+LEAVER_SHARE = 0.25
+"""Share of its cross-evaluation episodes above which a member counts as one that leaves."""
+
+
+def leavers(result: dict, share: float = LEAVER_SHARE) -> list[tuple[str, str, float]]:
+    """(role, member, share) of every learned member that left the arena in more than `share`
+    of its episodes of the learned block: a member that ends its episodes by leaving is scored
+    as lost, so it is no opponent, whatever its payoff says."""
+    out = []
+    for role, names, axis in (("pursuer", result["rows"], 1), ("evader", result["cols"], 0)):
+        rates = np.asarray(result["left"][role]).mean(axis=axis)
+        out += [(role, names[i], float(x)) for i, x in enumerate(rates) if x > share]
+    return out
+
+
+def leavers_line(result: dict) -> str | None:
+    """One line naming the members that mostly leave the arena, or None when none does."""
+    found = leavers(result)
+    if not found:
+        return None
+    named = ", ".join(f"{role} {name} ({100 * x:.0f} %)" for role, name, x in found)
+    return (
+        f"members that left the arena in over {100 * LEAVER_SHARE:.0f} % of their episodes "
+        f"(scored as lost, so no test of the other side): {named}"
+    )
 
 
 def versus_pool(

@@ -228,7 +228,7 @@ def crosseval_league(run_dir, episodes: int, seed: int = 0, randomization: float
 
 def cmd_crosseval(args: argparse.Namespace) -> int:
     """Every archived pursuer vs every archived evader (+ scripts): payoff JSON, CSV, PNG."""
-    from agilepe.eval.crosseval import write_outputs
+    from agilepe.eval.crosseval import leavers_line, write_outputs
 
     check_run_dir(args.run, "crosseval", "league")
     if not 1 <= args.episodes <= MAX_EPISODES:
@@ -252,6 +252,8 @@ def cmd_crosseval(args: argparse.Namespace) -> int:
         f"\nmeta-game (learned block) Nash value {n['value']:.3f}; pursuer support "
         f"{', '.join(n['pursuer_support'])}; evader support {', '.join(n['evader_support'])}"
     )
+    if (line := leavers_line(result)) is not None:
+        print(line)
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0
 
