@@ -15,5 +15,5 @@ league:
   scripted_share: 0.25     # fsp/pfsp: a quarter of the arenas keep playing the scripted population
   evader_magnet: 1.0       # fsp/pfsp: the learning evader is pulled towards its warm-up (README)
   exploiter: evader        # fsp/pfsp: an evader trains only against the current pursuer and
-  exploiter_init: fresh    #   joins the evader pool each round (README, "Main exploiters")
+  exploiter_init: warmup   #   from the warm-up evader; joins the evader pool each round (README)
   pool_capacity: 32
