@@ -11,7 +11,7 @@ from agilepe.rl.config_train import TrainConfig
 SPLIT_ARENAS_ONLY = ("scripted_share", "evader_scripted_share", "magnet", "evader_magnet")
 """The numeric `league` fields that act on FSP's and PFSP's split arenas only (SP refuses
 them above 0)."""
-SPLIT_ARENAS_ONLY_KEYS = (*SPLIT_ARENAS_ONLY, "exploiter", "exploiter_init")
+SPLIT_ARENAS_ONLY_KEYS = (*SPLIT_ARENAS_ONLY, "exploiter", "exploiter_init", "exploiter_refine")
 """Every `league` key a preset sets for the split arenas alone (an SP run drops them)."""
 
 
@@ -59,6 +59,11 @@ class SelfPlayConfig(Validated):
                 f"league.exploiter = {self.league.exploiter} applies to fsp and pfsp (an "
                 "exploiter's snapshots join a pool, which naive SP does not play): set it to "
                 "none or choose regime fsp or pfsp"
+            )
+        if self.league.exploiter_refine and self.league.exploiter == "none":
+            raise ConfigError(
+                "league.exploiter_refine = true needs a main exploiter: set league.exploiter "
+                "to evader, pursuer or both, or exploiter_refine to false"
             )
         for name in SPLIT_ARENAS_ONLY:
             if self.regime == "sp" and getattr(self.league, name) > 0:

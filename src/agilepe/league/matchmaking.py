@@ -85,6 +85,11 @@ class LeagueConfig(Validated):
     end; or `fresh` networks that follow `train.curriculum` over their own frames, as `agilepe
     exploit` trains a best response (a warm-up policy sits in the basin the scripts taught)."""
 
+    exploiter_refine: bool = False
+    """Whether main exploiters go on training through the refinement, against the refining
+    learner, and join their pool once more halfway through it (`exploitR+1` after R rounds),
+    so the refinement's pool changes too; off, they stop with the rounds."""
+
     def exploiter_roles(self) -> tuple[str, ...]:
         """The roles that have a main exploiter, in `ROLES` order."""
         return tuple(r for r in ROLES if self.exploiter in (r, "both"))

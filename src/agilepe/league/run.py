@@ -198,9 +198,10 @@ class LeagueRun:
         pool.add(policy_params(ts), meta)
         opp.win_rates.add_member()
 
-    def _archive_exploiters(self) -> None:
-        """Each main exploiter joins its role's pool as `exploitN` (N: the round just ended)."""
-        r, league = self.round, self.cfg.league
+    def _archive_exploiters(self, r: int | None = None) -> None:
+        """Each main exploiter joins its role's pool as `exploitN` (N: the round just ended, or
+        `r`)."""
+        r, league = self.round if r is None else r, self.cfg.league
         first = "warmup" if league.exploiter_init == "warmup" else None  # None: from nothing
         for role in league.exploiter_roles():
             parent = f"exploit{r - 1}" if r > 1 else first
@@ -235,7 +236,7 @@ class LeagueRun:
         row = {}
         for role in ROLES:
             row.update(self._record(role, metrics[role]))
-        if not self.refining:  # exploiters serve the rounds' pools; the refinement adds none
+        if not self.refining or self.cfg.league.exploiter_refine:
             ex = {r: self._exploiter_values(r, values) for r in self.cfg.league.exploiter_roles()}
             for role, m in self.strategy.exploiter_step(ex).items():
                 row.update(self._record_exploiter(role, m))
@@ -292,6 +293,16 @@ class LeagueRun:
         row.update(self.strategy.log_fields(role, self.pools, side.win_rates))
         return row
 
+    def _refinement_midpoint(self) -> bool:
+        """The iteration just run took the refinement past half its frames, and the exploiters
+        go on training through it (`league.exploiter_refine`): they join their pools now."""
+        league = self.cfg.league
+        if not (self.refining and league.exploiter_refine and league.exploiter_roles()):
+            return False
+        half = self.cfg.train.refine.frames / 2
+        done = min(s.round_frames for s in self.sides.values())
+        return done - self.strategy.frames_per_iteration < half <= done
+
     def round_over(self) -> bool:
         """Both sides spent the round's frames, or both plateaued (the refinement runs its
         whole budget)."""
@@ -335,6 +346,9 @@ class LeagueRun:
                 log.log(self.iteration, row)
                 if on_iteration is not None:
                     on_iteration(row)
+                if self._refinement_midpoint():
+                    self._archive_exploiters(self.cfg.rounds + 1)
+                    self.strategy.start_round(self.pools, self.round + 1)
                 if self.round_over():
                     self.round += 1
                     name, parent = self.member_name(self.round), self.member_name(self.round - 1)
