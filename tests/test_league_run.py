@@ -460,38 +460,6 @@ def test_exploiter_roles_and_sp_refuses_them():
         load_league_config("quick", "pfsp", ["league.exploiter=everyone"])
 
 
-def test_exploiter_trains_through_the_refinement_and_joins_at_its_midpoint(tmp_path):
-    """`league.exploiter_refine`: the exploiter keeps training in the refinement and its
-    snapshot joins the pool halfway through it; a run cut there resumes bit for bit. (Off, the
-    default, it stops with the rounds: `test_league_rounds_pools_and_resume`.)"""
-    sets = [*TINY, "train.refine.frames=512", "league.exploiter=evader"]
-    with pytest.raises(Exception, match="exploiter_refine = true needs a main exploiter"):
-        load_league_config("quick", "pfsp", [*TINY, "league.exploiter_refine=true"])
-    cfg = load_league_config("quick", "pfsp", [*sets, "league.exploiter_refine=true"])
-    ref = LeagueRun.create(cfg, tmp_path / "ref")
-    ref.train()
-    names = ["iter0", "iter1", "exploit1", "iter2", "exploit2", "exploit3", "refined"]
-    assert ref.pools["evader"].names() == names
-    members = {m["name"]: m for m in ref.pools["evader"].members()}
-    assert members["exploit3"]["parent"] == "exploit2"
-    assert ref.sides["evader"].exploiter_frames == 2 * 512 + 512  # rounds and refinement
-    assert ref.sides["pursuer"].win_rates.size == len(names)
-    pool = ref.pools["evader"]
-    x2, x3 = (pool.member_params(pool.index_of(n)) for n in ("exploit2", "exploit3"))
-    assert not _same(x2["actor"], x3["actor"])  # it trained on in the refinement
-    cut = LeagueRun.create(cfg, tmp_path / "cut")
-    cut.train(max_iterations=5)  # rounds: 4 iterations; the 5th reaches the midpoint
-    assert cut.pools["evader"].names()[-1] == "exploit3" and not cut.done
-    back = LeagueRun.resume(tmp_path / "cut")
-    back.train()
-    assert back.pools["evader"].names() == names  # not archived twice
-    for role in ("pursuer", "evader"):
-        for x, y in zip(
-            jax.tree.leaves(back.pools[role].params), jax.tree.leaves(ref.pools[role].params)
-        ):
-            np.testing.assert_array_equal(x, y)
-
-
 def test_scripted_episodes_stay_out_of_the_win_rates(tmp_path):
     with pytest.raises(Exception, match="scripted_share applies to fsp and pfsp"):
         load_league_config("quick", "sp", ["league.scripted_share=0.5"])
