@@ -6,7 +6,7 @@ against evaders the project does not contain: does what the league learned gener
 For each league run: its warm-up policies (`iter0`) and its finals (`refined` if the league
 refined them, else the last round; `--members` picks either) play, per role, every registered
 script of the other role in both perceptions (`limited`, `omniscient`), plus opponents written
-here and nowhere else: four evaders (`external:jink`, random headings every 0.4–1.2 s at full
+here and nowhere else: five evaders (`external:jink`, random headings every 0.4–1.2 s at full
 speed; `external:flank`, which flies to a point behind the pursuer's camera: the paper's dash
 into the rear hemisphere; `external:bob`, which climbs and dives out of the cone;
 `external:quarter`, which circles into the pursuer's rear quarter and holds it there;
@@ -122,9 +122,10 @@ def orbit(ctx: S.Ctx, view, mem, key, speed):
     )
     wp = jnp.where(due, fresh, mem.waypoint)
     threat, t_vel, _, known = nearest_opponent(view)
-    radial = unit((view.pos - threat) * FLAT)
+    rel = (view.pos - threat) * FLAT
+    radial = unit(rel)
     tangent = wp[0] * jnp.array([-radial[1], radial[0], 0.0])
-    gap = wp[1] - jnp.linalg.norm((view.pos - threat) * FLAT)
+    gap = wp[1] - jnp.linalg.norm(rel)
     v = speed * tangent + 1.5 * gap * radial + t_vel * FLAT + S.cruise_velocity(ctx, view)
     v = jnp.where(known, v, S.goto_velocity(ctx, view, mem.home, jnp.zeros(3)))
     mem = mem.replace(waypoint=wp)
