@@ -454,6 +454,10 @@ def test_exploiter_roles_and_sp_refuses_them():
         assert list(split.exploiters) == ["evader"]
         mine = split.exploiter_state("evader").actor_params
         assert _same(mine, warm["evader"].actor_params) == (init == "warmup")
+        # Every warm start runs its learning-rate schedule over the league, not the warm-up's 4.
+        horizon = split.total_iterations * split.ppo.epochs * split.ppo.minibatches
+        states = [split.train_state(r) for r in roles] + [split.exploiter_state("evader")]
+        assert [ts.total_updates for ts in states] == [horizon] * 3 != [4] * 3
     with pytest.raises(Exception, match="league.exploiter = evader applies to fsp and pfsp"):
         load_league_config("quick", "sp", ["league.exploiter=evader"])
     with pytest.raises(Exception, match="exploiter"):

@@ -7,6 +7,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 import scipy.stats
 
@@ -41,6 +42,7 @@ from agilepe.rl import (
     update_obs_stats,
     value_loss,
 )
+from agilepe.rl import ppo as ppo_mod
 
 SMALL = NetworkConfig(actor_hidden=(32, 32), critic_hidden=(32, 32))
 INIT_CFG = PPOConfig(num_envs=4, num_steps=16)  # one init config, so its compilation is shared
@@ -246,6 +248,42 @@ def test_linear_schedule_decays_to_zero():
         sizes.append(float(jnp.abs(upd["w"]).max()))
     np.testing.assert_allclose(sizes, 1e-3 * (1 - np.arange(11) / 10), rtol=1e-3, atol=1e-9)
     assert make_schedule(PPOConfig(lr_schedule="constant"), 10)(10) == 3e-4
+
+
+@pytest.mark.parametrize("schedule", ["linear", "constant"])
+def test_a_restarted_schedule_runs_again_from_the_full_rate(schedule):
+    """A warm state whose linear schedule has run out steps at 0; restarted over a new
+    horizon it steps at the full rate again with its Adam moments kept. A constant
+    schedule's steps do not change."""
+    cfg = PPOConfig(learning_rate=1e-3, lr_schedule=schedule)
+    ts = init_train_state(jax.random.PRNGKey(0), 3, 3, 2, NetworkConfig((8,), (8,)), cfg, 4)
+    params = {"actor": ts.actor_params, "critic": ts.critic_params}
+    grads = jax.tree.map(lambda x: jnp.full_like(x, 0.1), params)
+
+    def steps(ts, n):
+        tx, state, sizes = make_optimizer(cfg, ts.total_updates), ts.opt_state, []
+        for _ in range(n):
+            upd, state = tx.update(grads, state, params)
+            sizes.append(max(float(jnp.abs(u).max()) for u in jax.tree.leaves(upd)))
+        return ts.replace(opt_state=state, step=ts.step + n), sizes
+
+    spent, _ = steps(ts, 4)
+    restarted = ppo_mod.restart_schedule(spent, 8)
+    _, after_spent = steps(spent, 1)
+    _, after_restart = steps(restarted, 1)
+    assert restarted.total_updates == 8 and int(restarted.step) == 0
+    if schedule == "linear":
+        assert after_spent == [0.0]
+        np.testing.assert_allclose(after_restart, [1e-3], rtol=1e-3)
+    else:
+        assert after_restart == after_spent
+    # Adam's own count (its bias correction) carries on.
+    adam = [s for s in jax.tree.leaves(restarted.opt_state, is_leaf=_is_adam) if _is_adam(s)]
+    assert [int(s.count) for s in adam] == [4]
+
+
+def _is_adam(s):
+    return isinstance(s, optax.ScaleByAdamState)
 
 
 def test_gradient_clipping_bounds_the_update():

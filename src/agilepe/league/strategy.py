@@ -62,6 +62,12 @@ class Strategy(ABC):
         refine = self.cfg.train.refine
         return total + (math.ceil(refine.frames / per) if refine.enabled else 0)
 
+    def restarted(self, warm: ppo.TrainState) -> ppo.TrainState:
+        """A warm-up train state with its learning-rate schedule restarted over the league's
+        iterations."""
+        per = self.ppo.epochs * self.ppo.minibatches
+        return ppo.restart_schedule(warm, self.total_iterations * per)
+
     @abstractmethod
     def build(self, key: jax.Array, warm: dict[str, ppo.TrainState]) -> None:
         """Trainers and carries, warm-started from the warm-up's train states."""
@@ -124,7 +130,7 @@ class SharedRollout(Strategy):
         self.joint = JointTrainer(
             self.env, self.cfg.train.net, self.ppo, self.total_iterations, self.mesh
         )
-        self.carry = self.joint.init(key, warm)
+        self.carry = self.joint.init(key, {r: self.restarted(ts) for r, ts in warm.items()})
 
     def train_state(self, role: Role) -> ppo.TrainState:
         """The joint carry's train state of `role`."""
@@ -180,7 +186,7 @@ class SplitArenas(Strategy):
             )
             carry = trainer.init(jax.random.fold_in(key, i))
             self.trainers[role] = trainer
-            self.carry[role] = trainer.place(carry.replace(train=warm[role]))
+            self.carry[role] = trainer.place(carry.replace(train=self.restarted(warm[role])))
             weight = self.cfg.league.magnet_weight(role)
             magnet = None
             if weight > 0:
@@ -198,7 +204,7 @@ class SplitArenas(Strategy):
             )
             carry = trainer.init(jax.random.fold_in(key, len(ROLES) + i))
             if self.cfg.league.exploiter_init == "warmup":
-                carry = trainer.place(carry.replace(train=warm[role]))
+                carry = trainer.place(carry.replace(train=self.restarted(warm[role])))
             self.exploiters[role] = trainer
             self.exploiter_carry[role] = carry
 

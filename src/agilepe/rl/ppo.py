@@ -199,6 +199,24 @@ def init_train_state(
     )
 
 
+def restart_schedule(ts: TrainState, total_updates: int) -> TrainState:
+    """`ts` with its learning-rate schedule started afresh over `total_updates` optimizer steps
+    (networks, statistics and Adam's moments kept): a warm start's new training phase."""
+
+    # A warm state's schedule has run to its own end: a linear decay would stay at 0.
+    def zero(s):
+        if isinstance(s, optax.ScaleByScheduleState):
+            return s._replace(count=jnp.zeros_like(s.count))
+        return s
+
+    opt_state = jax.tree.map(
+        zero, ts.opt_state, is_leaf=lambda s: isinstance(s, optax.ScaleByScheduleState)
+    )
+    return ts.replace(
+        opt_state=opt_state, step=jnp.zeros_like(ts.step), total_updates=total_updates
+    )
+
+
 def _actor_in(ts: TrainState, obs: Array, cfg: PPOConfig) -> Array:
     """Raw observations → what the actor sees (normalized and clipped, if enabled)."""
     return N.normalize(ts.obs_stats, obs, cfg.obs_clip) if cfg.normalize_observations else obs
