@@ -35,6 +35,7 @@ from agilepe.policies import Policy, params_from_state, resolve
 from agilepe.policies.pool import newest_main
 from agilepe.rl import checkpoint as C
 from agilepe.rl import devices as D
+from agilepe.rl import select as S
 from agilepe.rl.config_train import TrainConfig
 from agilepe.rl.curriculum import Curriculum, Plateau
 from agilepe.rl.learner import IterationValues
@@ -57,7 +58,7 @@ def load_learned(run_dir: str | Path, role: str, deterministic: bool = True) -> 
     tree, meta = C.load(run_dir)
     cfg = config_of(meta, run_dir)
     if role not in tree:
-        have = ", ".join(sorted(tree)) or "none"
+        have = ", ".join(sorted(k for k in tree if k != "best")) or "none"
         raise ConfigError(f"{run_dir} holds no {role} (its learning roles: {have})")
     ts = tree[role]["train"]
     params = params_from_state(ts["actor_params"], ts["obs_stats"], cfg.env, str(run_dir))
@@ -217,6 +218,12 @@ class RoleRun:
     """Frames trained in the current stage."""
     converged: bool = False
     last: dict = field(default_factory=dict)
+    best: Any = None
+    """The train state of the best validation so far (`select.mode: best`), else None."""
+    best_score: float = -math.inf
+    """Its validation score (the role's metric)."""
+    best_iteration: int = -1
+    """The run iteration it was validated at (-1: none yet)."""
 
     def meta(self) -> dict:
         """JSON-able progress for the checkpoint."""
@@ -227,6 +234,8 @@ class RoleRun:
             "converged": self.converged,
             "curriculum": self.curriculum.state_dict(),
             "plateau": self.plateau.state_dict(),
+            "best_score": self.best_score if self.best_iteration >= 0 else None,
+            "best_iteration": self.best_iteration,
         }
 
 
@@ -261,7 +270,10 @@ class TrainRun:
             cur = Curriculum(cfg.curriculum, cfg.env.fov_half_angle)
             c = cfg.convergence
             plateau = Plateau(c.window, c.tolerance, c.min_iterations)
-            out.append(RoleRun(role, trainer, carry, opp_params, cur, plateau))
+            ln = RoleRun(role, trainer, carry, opp_params, cur, plateau)
+            if cfg.select.mode == "best":  # a placeholder until the first validation
+                ln.best = carry.train
+            out.append(ln)
         return out
 
     @classmethod
@@ -295,11 +307,14 @@ class TrainRun:
         _, meta = C.load(path)
         cfg = with_devices(config_of(meta, path), devices, run_dir)
         learners = cls._learners(cfg)
-        like = {ln.role: ln.carry for ln in learners}
-        tree, meta = C.load(path, like=like, added=ADDED_STATE)
+        tree, meta = C.load(path, like=cls._tree(learners), added=ADDED_STATE)
         for ln in learners:
             m = meta["learners"][ln.role]
             ln.carry = ln.trainer.place(tree[ln.role])
+            if ln.best is not None:
+                ln.best = ln.trainer.place(ln.carry.replace(train=tree["best"][ln.role])).train
+                ln.best_iteration = m.get("best_iteration", -1)
+                ln.best_score = m.get("best_score") or -math.inf
             ln.stage, ln.frames, ln.stage_frames = m["stage"], m["frames"], m["stage_frames"]
             ln.converged = m["converged"]
             ln.curriculum = Curriculum.from_state_dict(
@@ -312,6 +327,13 @@ class TrainRun:
         return run
 
     # ----- the loop ----------------------------------------------------------------------------
+
+    def _validate(self, ln: RoleRun, row: dict) -> None:
+        """One validation of `ln`'s current state (`train.select`); a new best is kept."""
+        score = S.score(self.cfg, ln.role, ln.trainer, ln.carry.train, ln.opp_params)
+        row[f"{ln.role}/validation"] = score
+        if score > ln.best_score:
+            ln.best, ln.best_score, ln.best_iteration = ln.carry.train, score, self.iteration
 
     def stage_budget(self, stage: int) -> int:
         """Frames of `stage` per role."""
@@ -373,11 +395,26 @@ class TrainRun:
         row[f"{ln.role}/frames"] = ln.frames
         row[f"{ln.role}/stage"] = ln.stage
         row["fps"] = n / dt
-        if ln.stage_frames >= self.stage_budget(ln.stage) or ln.converged and ln.stage == 1:
+        ends = ln.stage_frames >= self.stage_budget(ln.stage) or ln.converged and ln.stage == 1
+        if ln.stage == 1 and S.due(self.cfg, ln.stage_frames, ends):
+            self._validate(ln, row)
+        if ends:
+            if ln.stage == 1 and ln.best_iteration >= 0:
+                ln.carry = ln.carry.replace(train=ln.best)
+                row[f"{ln.role}/selected_iteration"] = ln.best_iteration
             ln.stage = 2 if ln.stage == 1 and self.cfg.refine.enabled else 3
             ln.stage_frames = 0
         ln.last = row
         return row
+
+    @staticmethod
+    def _tree(learners: list[RoleRun]) -> dict:
+        """What a checkpoint holds: every learner's carry, and its best validated train
+        state under "best" when the run selects one."""
+        tree: dict = {ln.role: ln.carry for ln in learners}
+        if any(ln.best is not None for ln in learners):
+            tree["best"] = {ln.role: ln.best for ln in learners}
+        return tree
 
     def save(self, name: str, keep: int | None = None) -> Path:
         """Checkpoint every learner's carry and the run's progress under `name`."""
@@ -387,7 +424,7 @@ class TrainRun:
             "config": to_dict(self.cfg),
             "learners": {ln.role: ln.meta() for ln in self.learners},
         }
-        tree = D.for_checkpoint({ln.role: ln.carry for ln in self.learners})
+        tree = D.for_checkpoint(self._tree(self.learners))
         path = C.save(self.run_dir, name, tree, meta, keep=keep)
         self._saved = (self.iteration, path)
         return path
