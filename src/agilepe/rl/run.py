@@ -314,7 +314,8 @@ class TrainRun:
             if ln.best is not None:
                 ln.best = ln.trainer.place(ln.carry.replace(train=tree["best"][ln.role])).train
                 ln.best_iteration = m.get("best_iteration", -1)
-                ln.best_score = m.get("best_score") or -math.inf
+                stored = m.get("best_score")  # None before the first validation
+                ln.best_score = -math.inf if stored is None else stored
             ln.stage, ln.frames, ln.stage_frames = m["stage"], m["frames"], m["stage_frames"]
             ln.converged = m["converged"]
             ln.curriculum = Curriculum.from_state_dict(

@@ -4,9 +4,8 @@ A run with `select.mode: best` plays each role's deterministic policy against it
 training opponent every `select.every` of its iterations from `select.start` of the first
 stage on (and at its last one), always from the same initial conditions, at the
 curriculum's end and nominal dynamics. When the stage ends the role continues from (or, with
-no refinement, ends with) the train state that scored best. Late in the first stage a
-learner can lose what it had learned (one seed's warm-up pursuer fell from 0.86 to 0.67
-against its scripted evaders; README); its last state is then not its best.
+no refinement, ends with) the train state that scored best: late in the first stage a
+learner can lose what it had learned, and its last state is then not its best (README).
 """
 
 from __future__ import annotations
