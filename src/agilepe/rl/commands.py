@@ -210,11 +210,6 @@ def _summary(run) -> None:
     for ln in run.learners:
         fov = ln.last.get(f"{ln.role}/step_in_fov")
         tail = "" if fov is None else f", in-FOV (training, last iteration) {fov:.3f}"
-        if ln.best_iteration >= 0:
-            tail += (
-                f"; stage one ended with iteration {ln.best_iteration}'s state "
-                f"(validation {ln.best_score:.3f}, `train.select`)"
-            )
         print(f"{ln.role}: {ln.frames} frames{tail}" + (", converged" if ln.converged else ""))
     print(f"checkpoints in {run.run_dir}/checkpoints (stage1, final); logs in {run.run_dir}")
 

@@ -48,21 +48,6 @@ class ConvergenceConfig(Validated):
 
 
 @dataclass(frozen=True)
-class SelectConfig(Validated):
-    """Which train state a role ends its first stage with: the last, or the best validated."""
-
-    mode: str = choice("final", "final", "best")
-    """final: the last iteration's; best: the one that scored best in the validations."""
-    every: int = bounded(25, 1, 10**9)
-    """A role's own iterations between validations (its last stage-one iteration always is one)."""
-    start: float = bounded(0.5, 0.0, 1.0)
-    """Fraction of the first stage's frames after which the validations begin."""
-    episodes: int = bounded(256, 1, 65_536)
-    """Episodes per validation: deterministic play against the role's training opponent at
-    the curriculum's end, nominal dynamics, the same initial conditions every time."""
-
-
-@dataclass(frozen=True)
 class RefineConfig(Validated):
     """The second reward stage: a higher smoothness weight under full actuator noise."""
 
@@ -110,8 +95,6 @@ class TrainConfig(Validated):
     """Online curriculum of the first stage."""
     convergence: ConvergenceConfig = nested(ConvergenceConfig)
     """Plateau rule that ends the first stage early."""
-    select: SelectConfig = nested(SelectConfig)
-    """Which validated state each role's first stage ends with."""
     refine: RefineConfig = nested(RefineConfig)
     """The second reward stage."""
 

@@ -35,7 +35,6 @@ from agilepe.policies import Policy, params_from_state, resolve
 from agilepe.policies.pool import newest_main
 from agilepe.rl import checkpoint as C
 from agilepe.rl import devices as D
-from agilepe.rl import select as S
 from agilepe.rl.config_train import TrainConfig
 from agilepe.rl.curriculum import Curriculum, Plateau
 from agilepe.rl.learner import IterationValues
@@ -58,7 +57,7 @@ def load_learned(run_dir: str | Path, role: str, deterministic: bool = True) -> 
     tree, meta = C.load(run_dir)
     cfg = config_of(meta, run_dir)
     if role not in tree:
-        have = ", ".join(sorted(k for k in tree if k != "best")) or "none"
+        have = ", ".join(sorted(tree)) or "none"
         raise ConfigError(f"{run_dir} holds no {role} (its learning roles: {have})")
     ts = tree[role]["train"]
     params = params_from_state(ts["actor_params"], ts["obs_stats"], cfg.env, str(run_dir))
@@ -218,12 +217,6 @@ class RoleRun:
     """Frames trained in the current stage."""
     converged: bool = False
     last: dict = field(default_factory=dict)
-    best: Any = None
-    """The train state of the best validation so far (`select.mode: best`), else None."""
-    best_score: float = -math.inf
-    """Its validation score (the role's metric)."""
-    best_iteration: int = -1
-    """The run iteration it was validated at (-1: none yet)."""
 
     def meta(self) -> dict:
         """JSON-able progress for the checkpoint."""
@@ -234,8 +227,6 @@ class RoleRun:
             "converged": self.converged,
             "curriculum": self.curriculum.state_dict(),
             "plateau": self.plateau.state_dict(),
-            "best_score": self.best_score if self.best_iteration >= 0 else None,
-            "best_iteration": self.best_iteration,
         }
 
 
@@ -270,10 +261,7 @@ class TrainRun:
             cur = Curriculum(cfg.curriculum, cfg.env.fov_half_angle)
             c = cfg.convergence
             plateau = Plateau(c.window, c.tolerance, c.min_iterations)
-            ln = RoleRun(role, trainer, carry, opp_params, cur, plateau)
-            if cfg.select.mode == "best":  # a placeholder until the first validation
-                ln.best = carry.train
-            out.append(ln)
+            out.append(RoleRun(role, trainer, carry, opp_params, cur, plateau))
         return out
 
     @classmethod
@@ -307,15 +295,11 @@ class TrainRun:
         _, meta = C.load(path)
         cfg = with_devices(config_of(meta, path), devices, run_dir)
         learners = cls._learners(cfg)
-        tree, meta = C.load(path, like=cls._tree(learners), added=ADDED_STATE)
+        like = {ln.role: ln.carry for ln in learners}
+        tree, meta = C.load(path, like=like, added=ADDED_STATE)
         for ln in learners:
             m = meta["learners"][ln.role]
             ln.carry = ln.trainer.place(tree[ln.role])
-            if ln.best is not None:
-                ln.best = ln.trainer.place(ln.carry.replace(train=tree["best"][ln.role])).train
-                ln.best_iteration = m.get("best_iteration", -1)
-                stored = m.get("best_score")  # None before the first validation
-                ln.best_score = -math.inf if stored is None else stored
             ln.stage, ln.frames, ln.stage_frames = m["stage"], m["frames"], m["stage_frames"]
             ln.converged = m["converged"]
             ln.curriculum = Curriculum.from_state_dict(
@@ -328,13 +312,6 @@ class TrainRun:
         return run
 
     # ----- the loop ----------------------------------------------------------------------------
-
-    def _validate(self, ln: RoleRun, row: dict) -> None:
-        """One validation of `ln`'s current state (`train.select`); a new best is kept."""
-        score = S.score(self.cfg, ln.role, ln.trainer, ln.carry.train, ln.opp_params)
-        row[f"{ln.role}/validation"] = score
-        if score > ln.best_score:
-            ln.best, ln.best_score, ln.best_iteration = ln.carry.train, score, self.iteration
 
     def stage_budget(self, stage: int) -> int:
         """Frames of `stage` per role."""
@@ -396,26 +373,11 @@ class TrainRun:
         row[f"{ln.role}/frames"] = ln.frames
         row[f"{ln.role}/stage"] = ln.stage
         row["fps"] = n / dt
-        ends = ln.stage_frames >= self.stage_budget(ln.stage) or ln.converged and ln.stage == 1
-        if ln.stage == 1 and S.due(self.cfg, ln.stage_frames, ends):
-            self._validate(ln, row)
-        if ends:
-            if ln.stage == 1 and ln.best_iteration >= 0:
-                ln.carry = ln.carry.replace(train=ln.best)
-                row[f"{ln.role}/selected_iteration"] = ln.best_iteration
+        if ln.stage_frames >= self.stage_budget(ln.stage) or ln.converged and ln.stage == 1:
             ln.stage = 2 if ln.stage == 1 and self.cfg.refine.enabled else 3
             ln.stage_frames = 0
         ln.last = row
         return row
-
-    @staticmethod
-    def _tree(learners: list[RoleRun]) -> dict:
-        """What a checkpoint holds: every learner's carry, and its best validated train
-        state under "best" when the run selects one."""
-        tree: dict = {ln.role: ln.carry for ln in learners}
-        if any(ln.best is not None for ln in learners):
-            tree["best"] = {ln.role: ln.best for ln in learners}
-        return tree
 
     def save(self, name: str, keep: int | None = None) -> Path:
         """Checkpoint every learner's carry and the run's progress under `name`."""
@@ -425,7 +387,7 @@ class TrainRun:
             "config": to_dict(self.cfg),
             "learners": {ln.role: ln.meta() for ln in self.learners},
         }
-        tree = D.for_checkpoint(self._tree(self.learners))
+        tree = D.for_checkpoint({ln.role: ln.carry for ln in self.learners})
         path = C.save(self.run_dir, name, tree, meta, keep=keep)
         self._saved = (self.iteration, path)
         return path
