@@ -36,13 +36,13 @@ from agilepe.rl import (
     make_schedule,
     policy_loss,
     predict_values,
+    restart_schedule,
     standardize,
     truncated_is_loss,
     update,
     update_obs_stats,
     value_loss,
 )
-from agilepe.rl import ppo as ppo_mod
 
 SMALL = NetworkConfig(actor_hidden=(32, 32), critic_hidden=(32, 32))
 INIT_CFG = PPOConfig(num_envs=4, num_steps=16)  # one init config, so its compilation is shared
@@ -268,7 +268,7 @@ def test_a_restarted_schedule_runs_again_from_the_full_rate(schedule):
         return ts.replace(opt_state=state, step=ts.step + n), sizes
 
     spent, _ = steps(ts, 4)
-    restarted = ppo_mod.restart_schedule(spent, 8)
+    restarted = restart_schedule(spent, 8)
     _, after_spent = steps(spent, 1)
     _, after_restart = steps(restarted, 1)
     assert restarted.total_updates == 8 and int(restarted.step) == 0

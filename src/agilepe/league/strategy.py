@@ -65,8 +65,7 @@ class Strategy(ABC):
     def restarted(self, warm: ppo.TrainState) -> ppo.TrainState:
         """A warm-up train state with its learning-rate schedule restarted over the league's
         iterations."""
-        per = self.ppo.epochs * self.ppo.minibatches
-        return ppo.restart_schedule(warm, self.total_iterations * per)
+        return ppo.restart_schedule(warm, self.total_iterations * self.ppo.steps_per_update)
 
     @abstractmethod
     def build(self, key: jax.Array, warm: dict[str, ppo.TrainState]) -> None:

@@ -95,7 +95,7 @@ class RoleLearner:
     def init(self, key: Array, total_iterations: int) -> ppo.TrainState:
         """Fresh networks and optimizer for a run of `total_iterations` iterations."""
         cfg, env = self.ppo, self.env
-        total = total_iterations * cfg.epochs * cfg.minibatches
+        total = total_iterations * cfg.steps_per_update
         return ppo.init_train_state(key, env.obs_dim, env.global_state_dim, 4, self.net, cfg, total)
 
     def _symmetry(self, obs: Array, actions: Array, key: Array) -> tuple[Array, Array]:
