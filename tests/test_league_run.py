@@ -300,7 +300,9 @@ def test_batched_crosseval_matches_pair_by_pair_matches(fsp_run):
     assert float(np.mean(r["in_fov_rate"])) == pytest.approx(batched["matrix"][i][j], abs=1e-6)
     for role in ("pursuer", "evader"):
         assert left[role][i, j] == pytest.approx(np.mean(r[f"{role}_oob"]))
-    assert main(["crosseval", str(path), "--episodes", "4", "--out", str(tmp_path / "x")]) == 0
+    # The batched matrix's episodes and seed: the command reuses its compiled programs.
+    cli = ["crosseval", str(path), "--episodes", "6", "--seed", "3", "--out", str(tmp_path / "x")]
+    assert main(cli) == 0
     assert (tmp_path / "x" / "payoff.png").exists() and (tmp_path / "x" / "payoff.csv").exists()
     assert main(["report", str(path)]) == 0
     assert "pursuer k vs scripted:flee" in (path / "report.md").read_text()
@@ -326,7 +328,8 @@ def test_leavers_names_the_members_that_mostly_leave_the_arena():
 
 
 def test_payoff_of_scripted_members_equals_the_scripted_table(env):
-    ps, es = ["scripted:pn", "scripted:tracker"], ["scripted:flee", "scripted:spin"]
+    # Two rows and one column: a transposed matrix fails on its shape, and each pair compiles.
+    ps, es = ["scripted:pn", "scripted:tracker"], ["scripted:spin"]
     table = scripted_table(env, 8, seed=1, pursuers=ps, evaders=es)
     got = payoff_of_policies(
         env, [(n, resolve(n), None) for n in ps], [(n, resolve(n), None) for n in es], 8, seed=1
