@@ -297,3 +297,36 @@ def test_strength_zero_is_the_nominal_response_and_needs_no_recompile():
     a1, _ = run_on(cmds, jnp.float32(1.0))
     assert run_on._cache_size() == 1
     assert np.max(np.abs(np.asarray(a1) - np.asarray(a0))) > 0.1
+
+
+def test_rate_acceleration_limit_turns_a_step_into_a_ramp_of_that_slope():
+    """A torque-limited axis: the applied rate climbs at the limit (rad/s²) until it meets the
+    first-order response, then follows it; the unlimited axes are untouched."""
+    limit = 8.0
+    free = SimConfig(randomization=RandomizationConfig(enabled=False))
+    cfg = SimConfig(
+        actuator=ActuatorConfig(rate_accel_limit=(0.0, 0.0, limit)),
+        randomization=RandomizationConfig(enabled=False),
+    )
+    for channel in (1, 3):
+        _, cmds, applied = step_response(cfg, channel, steps=40)
+        _, _, reference = step_response(free, channel, steps=40)
+        if channel == 1:  # roll has no limit: bit for bit the unlimited model
+            np.testing.assert_array_equal(applied, reference)
+            continue
+        d = randomization.delay_substeps(cfg.actuator.rate_delay, cfg)
+        start = 5 * cfg.substeps + d
+        ramp = applied[start : start + 40, 0, 3]
+        # 1 rad/s at 8 rad/s² takes 125 ms: 64 ms in, the ramp is at half, the first-order
+        # response all the way.
+        expected = limit * cfg.sub_dt * (np.arange(40) + 1)
+        np.testing.assert_allclose(ramp, expected, rtol=1e-5)
+        assert reference[start + 39, 0, 3] > 0.99 and ramp[-1] < 0.6
+        assert np.all(np.diff(applied[:, 0, 3]) <= limit * cfg.sub_dt * (1 + 1e-5))
+        assert abs(applied[-1, 0, 3] - 1.0) < 1e-3  # it gets there in the end
+        assert np.all(applied[:start, 0, 3] == 0.0)
+
+
+def test_rate_acceleration_limit_is_validated():
+    with pytest.raises(ConfigError, match="rate_accel_limit"):
+        ActuatorConfig(rate_accel_limit=(0.0, 0.0, -1.0))

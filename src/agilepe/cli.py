@@ -87,6 +87,9 @@ def cmd_fly(args: argparse.Namespace) -> int:
         f"configured delays: thrust {a.thrust_delay * 1e3:.1f} ms, rates {a.rate_delay * 1e3:.1f} ms "
         f"(resolved to whole {cfg.sub_dt * 1e3:.1f} ms sub-steps), smoothing λ = {smoothing}"
     )
+    if any(a.rate_accel_limit):
+        limits = "/".join(f"{x:g}" if x else "none" for x in a.rate_accel_limit)
+        console.print(f"body-rate acceleration limit (x/y/z): {limits} rad/s²")
     console.print(f"hover drift over {args.duration:g} s: {hover['max_displacement_m']:.2e} m")
     if args.randomize:
         p = log.params

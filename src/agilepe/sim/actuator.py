@@ -2,7 +2,9 @@
 
 A command issued at control step k is held for one control step. Each channel sees it after
 its delay d (whole RK4 sub-steps, per drone), then through a first-order filter with time
-constant λ (one per channel, or one for all), then times its gain. Commands and delays change only at control steps, so the
+constant λ (one per channel, or one for all) whose body-rate outputs may change by at most a
+configured angular acceleration (a torque limit), then times its gain. Commands and delays
+change only at control steps, so the
 delayed command during step k is one of two history entries, switching at sub-step d mod n;
 the window is a short history of control commands, not of sub-steps.
 
@@ -178,12 +180,28 @@ def substep(window: Window, output: Comps, j: Array | int, cfg: SimConfig) -> tu
     if not cfg.actuator.enabled:
         return window.after, tuple(c * g for c, g in zip(window.after, window.gain))
     out = tuple(
-        o + alpha * (jnp.where(j >= s, b, a) - o)
-        for o, a, b, s, alpha in zip(
-            output, window.before, window.after, window.switch, smoothing_alphas(cfg)
+        o + _slew(alpha * (jnp.where(j >= s, b, a) - o), limit)
+        for o, a, b, s, alpha, limit in zip(
+            output, window.before, window.after, window.switch, smoothing_alphas(cfg),
+            slew_limits(cfg),
         )
-    )
+    )  # fmt: skip
     return out, tuple(o * g for o, g in zip(out, window.gain))
+
+
+def slew_limits(cfg: SimConfig) -> tuple[float, float, float, float]:
+    """Largest change per sub-step of each channel's filter output [T, ωx, ωy, ωz]; 0: none.
+
+    The limit acts before the gain, so the applied rate's slope spreads with the gain's
+    randomization (bias and per-step noise) as a vehicle's torque authority does with its
+    motors and inertia."""
+    limits = cfg.actuator.rate_accel_limit
+    return (0.0, *(a * cfg.sub_dt for a in limits))  # type: ignore[return-value]
+
+
+def _slew(delta: Array, limit: float) -> Array:
+    """`delta` clipped to ±`limit` (a static 0 adds nothing to the program)."""
+    return delta if limit <= 0.0 else jnp.clip(delta, -limit, limit)
 
 
 def split3(x: Array) -> Comps:

@@ -31,6 +31,9 @@ class ActuatorConfig(Validated):
     rate_gain: tuple[float, float, float] = bounded((1.0, 1.0, 1.0), 0.1, 10.0)
     """Nominal body-rate gains (roll, pitch, yaw): the rate the vehicle flies per commanded
     rate; randomization multiplies them like the thrust gain."""
+    rate_accel_limit: tuple[float, float, float] = bounded((0.0, 0.0, 0.0), 0.0, 1.0e4)
+    """Largest change (rad/s²) of the smoothed body rate per axis (roll, pitch, yaw): the
+    vehicle's torque limit, weakest in yaw where only the rotors' drag turns it; 0: none."""
 
     def check(self) -> None:
         """Cross-field rule: per-channel smoothing names all four channels or none."""
