@@ -9,7 +9,7 @@ rate loop, 120 Hz mocap with noise, the runtime's estimator and observation buil
 ONNX export of the same weights). Both are scored by one function (`transfer.score`).
 
 Per match and simulator: the pursuer's in-FOV rate (mean ± 95 % CI), out of bounds per role
-and capture (Wilson 95 % CIs), smoothness ‖Δa‖ and rate-tracking error of each learned side;
+and capture (Wilson 95 % CIs), smoothness ‖Δa‖ and rate-tracking error (and its yaw part) of each learned side;
 and the transfer gap of each learned side's score, training − MuJoCo, paired over the
 shared starts (the score is the pursuer's in-FOV rate; for an
 evader the score is 1 − in-FOV, so a positive gap means worse in MuJoCo for either role).
@@ -95,7 +95,7 @@ def summarize(s: dict[str, np.ndarray]) -> dict:
     out = {}
     for k in ("in_fov_rate", "mean_distance", "pursuer_du", "evader_du"):
         out[k] = dict(zip(("mean", "ci"), mean_ci(s[k])))
-    for k in ("pursuer_tracking", "evader_tracking"):
+    for k in ("pursuer_tracking", "evader_tracking", "pursuer_yaw_tracking", "evader_yaw_tracking"):
         out[k] = dict(zip(("mean", "ci"), mean_ci(s[k])))
     for k in ("pursuer_oob", "evader_oob", "capture", "collision"):
         rate, lo, hi = wilson(int(np.sum(s[k])), len(s[k]))
@@ -180,8 +180,8 @@ def table(results: list[dict]) -> str:
     """The markdown table of every match in both simulators, and the gaps."""
     head = (
         "| pursuer vs evader | simulator | in-FOV rate | pursuer OOB | evader OOB | capture "
-        "| ‖Δa‖ learned | tracking error (rad/s) learned |\n"
-        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |\n"
+        "| ‖Δa‖ learned | tracking error (rad/s) learned | of it yaw (rad/s) |\n"
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n"
     )
     rows = []
     for r in results:
@@ -195,14 +195,16 @@ def table(results: list[dict]) -> str:
             s = r[key]
             du = " / ".join(_pm(s[f"{role}_du"]) for role in r["learned"]) or "–"
             tr = " / ".join(_pm(s[f"{role}_tracking"], fmt=".2f") for role in r["learned"]) or "–"
+            yaw = [s.get(f"{role}_yaw_tracking") for role in r["learned"]]  # absent: older JSON
+            yw = " / ".join(_pm(y, fmt=".2f") if y else "–" for y in yaw) or "–"
             rows.append(
                 f"| {name if key == 'training_sim' else ''} | {sim} | {_pm(s['in_fov_rate'])} "
                 f"| {_rate(s['pursuer_oob'])} | {_rate(s['evader_oob'])} | {_rate(s['capture'])} "
-                f"| {du} | {tr} |"
+                f"| {du} | {tr} | {yw} |"
             )
         for key, which in (("gap", "nominal"), ("gap_randomized", "randomized")):
             for role, g in r[key].items():
-                rows.append(f"| | gap, {role} (training {which} − MuJoCo) | {_pm(g)} | | | | | |")
+                rows.append(f"| | gap, {role} (training {which} − MuJoCo) | {_pm(g)} | | | | | | |")
     return head + "\n".join(rows)
 
 

@@ -383,6 +383,32 @@ def test_same_starts_in_both_simulators_and_one_scorer_for_both():
     assert np.all(s_mj["pursuer_tracking"] > 0)
 
 
+def test_tracking_error_and_its_yaw_part_on_hand_made_rotations():
+    """Still drones commanding zero rates: one yaws at 2 rad/s, the other rolls at 1 rad/s.
+    Both errors are the flown rate; only the yawing drone's shows in the yaw part."""
+    from agilepe.sim import quaternion as Q
+    from agilepe.transfer.score import Batch
+
+    env = PursuitEvasion(ENV_CFG)
+    T, dt = ENV_CFG.episode_steps, ENV_CFG.sim.control_dt
+    t = np.arange(T + 1) * dt
+    pos = np.zeros((1, T + 1, 2, 3), np.float32)
+    pos[..., 0, :], pos[..., 1, :] = (0.0, 0.0, 1.5), (2.0, 0.0, 1.5)
+    yawing = np.asarray(Q.from_axis_angle(np.array([0.0, 0.0, 1.0]), 2.0 * t))
+    rolling = np.asarray(Q.from_axis_angle(np.array([1.0, 0.0, 0.0]), 1.0 * t))
+    quat = np.stack([yawing, rolling], axis=1)[None].astype(np.float32)
+    action = np.zeros((1, T, 2, 4), np.float32)  # zero commanded rates (and mid thrust)
+    batch = Batch(
+        pos=pos, quat=quat, action=action, length=np.array([T]),
+        obstacles=np.zeros((1, 0, 4), np.float32), stopped=np.zeros((1, 2), bool),
+    )  # fmt: skip
+    s = score(env, batch)
+    np.testing.assert_allclose(s["pursuer_tracking"], 2.0, rtol=1e-3)
+    np.testing.assert_allclose(s["pursuer_yaw_tracking"], 2.0, rtol=1e-3)
+    np.testing.assert_allclose(s["evader_tracking"], 1.0, rtol=1e-3)
+    np.testing.assert_allclose(s["evader_yaw_tracking"], 0.0, atol=1e-4)
+
+
 def _benchmark(name: str, monkeypatch):
     """benchmarks/NAME.py as a module (registered first: its dataclasses look it up)."""
     import importlib.util

@@ -11,7 +11,8 @@ training simulator and MuJoCo are measured by the same definitions:
 - smoothness: mean ‖Δa‖ per step of each role's normalized commands (`agilepe eval`'s);
 - tracking error: RMS over the steps of ‖ω_flown − ω_cmd‖ (rad/s) per role, ω_flown the mean
   body rate over the step from the attitudes at its ends (2·log(q_k⁻¹ q_k+1) / Δt), ω_cmd the
-  commanded rates: how far the vehicle's rotation lags or misses what its policy asked for.
+  commanded rates: how far the vehicle's rotation lags or misses what its policy asked for;
+  and its yaw part alone (a quadrotor's yaw is the torque-limited axis).
 """
 
 from __future__ import annotations
@@ -38,6 +39,8 @@ METRICS = (
     "evader_du",
     "pursuer_tracking",
     "evader_tracking",
+    "pursuer_yaw_tracking",
+    "evader_yaw_tracking",
     "length",
 )
 """Per-episode scores `score` returns."""
@@ -129,8 +132,9 @@ def _episode(env: PursuitEvasion, pos, quat, action, length, obstacles, stopped)
     du = jnp.linalg.norm(action[1:] - action[:-1], axis=-1) * live[1:, None]
     du = jnp.sum(du, axis=0) / jnp.maximum(steps - 1.0, 1.0)
     _, cmd = action_to_ctbr(action, cfg.sim)
-    err = jnp.linalg.norm(_flown_rates(quat[:-1], quat[1:], cfg.sim.control_dt) - cmd, axis=-1)
-    track = jnp.sqrt(jnp.sum(err**2 * live[:, None], axis=0) / steps)
+    diff = _flown_rates(quat[:-1], quat[1:], cfg.sim.control_dt) - cmd
+    track = jnp.sqrt(jnp.sum(jnp.sum(diff**2, -1) * live[:, None], axis=0) / steps)
+    yaw = jnp.sqrt(jnp.sum(diff[..., 2] ** 2 * live[:, None], axis=0) / steps)
     return {
         "in_fov_rate": jnp.mean(in_fov + forfeit) / horizon,
         "pursuer_oob": jnp.any(left_end[:n]),
@@ -142,6 +146,8 @@ def _episode(env: PursuitEvasion, pos, quat, action, length, obstacles, stopped)
         "evader_du": jnp.mean(du[n:]),
         "pursuer_tracking": jnp.mean(track[:n]),
         "evader_tracking": jnp.mean(track[n:]),
+        "pursuer_yaw_tracking": jnp.mean(yaw[:n]),
+        "evader_yaw_tracking": jnp.mean(yaw[n:]),
         "length": length,
     }
 
