@@ -4,9 +4,9 @@ A command issued at control step k is held for one control step. Each channel se
 its delay d (whole RK4 sub-steps, per drone), then through a first-order filter with time
 constant λ (one per channel, or one for all) whose body-rate outputs may change by at most a
 configured angular acceleration (a torque limit), then times its gain. Commands and delays
-change only at control steps, so the
-delayed command during step k is one of two history entries, switching at sub-step d mod n;
-the window is a short history of control commands, not of sub-steps.
+change only at control steps, so the delayed command during step k is one of two history
+entries, switching at sub-step d mod n; the window is a short history of control commands,
+not of sub-steps.
 
 Both the gain and the delay vary in time (with randomization on; amplitudes from
 :mod:`agilepe.sim.randomization`, scaled by the curriculum strength):

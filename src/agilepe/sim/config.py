@@ -33,7 +33,8 @@ class ActuatorConfig(Validated):
     rate; randomization multiplies them like the thrust gain."""
     rate_accel_limit: tuple[float, float, float] = bounded((0.0, 0.0, 0.0), 0.0, 1.0e4)
     """Largest change (rad/s²) of the smoothed body rate per axis (roll, pitch, yaw): the
-    vehicle's torque limit, weakest in yaw where only the rotors' drag turns it; 0: none."""
+    vehicle's torque limit, weakest in yaw where only the rotors' drag turns it; 0: none.
+    Part of the actuator model: off with it."""
 
     def check(self) -> None:
         """Cross-field rule: per-channel smoothing names all four channels or none."""
