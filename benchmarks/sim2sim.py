@@ -9,8 +9,8 @@ rate loop, 120 Hz mocap with noise, the runtime's estimator and observation buil
 ONNX export of the same weights). Both are scored by one function (`transfer.score`).
 
 Per match and simulator: the pursuer's in-FOV rate (mean ± 95 % CI), out of bounds per role
-and capture (Wilson 95 % CIs), smoothness ‖Δa‖ and rate-tracking error (and its yaw part) of each learned side;
-and the transfer gap of each learned side's score, training − MuJoCo, paired over the
+and capture (Wilson 95 % CIs), smoothness ‖Δa‖ and rate-tracking error (and its yaw part) of
+each learned side; and the transfer gap of each learned side's score, training − MuJoCo, paired over the
 shared starts (the score is the pursuer's in-FOV rate; for an
 evader the score is 1 − in-FOV, so a positive gap means worse in MuJoCo for either role).
 
@@ -40,6 +40,7 @@ from agilepe.deploy.export import config_hash, export_policy
 from agilepe.deploy.policy import OnnxPolicy
 from agilepe.deploy.scripted import ScriptedRuntimePolicy
 from agilepe.env import EnvConfig, PursuitEvasion
+from agilepe.env.roles import ROLES
 from agilepe.eval.stats import mean_ci, wilson
 from agilepe.rl.run import load_spec
 from agilepe.transfer import training_sim as TS
@@ -93,9 +94,8 @@ def env_config(p: Side, e: Side) -> EnvConfig:
 def summarize(s: dict[str, np.ndarray]) -> dict:
     """Means with 95 % CIs (continuous: normal; rates: Wilson) of per-episode scores."""
     out = {}
-    for k in ("in_fov_rate", "mean_distance", "pursuer_du", "evader_du"):
-        out[k] = dict(zip(("mean", "ci"), mean_ci(s[k])))
-    for k in ("pursuer_tracking", "evader_tracking", "pursuer_yaw_tracking", "evader_yaw_tracking"):
+    per_role = ("du", "tracking", "yaw_tracking")
+    for k in ("in_fov_rate", "mean_distance", *(f"{r}_{m}" for r in ROLES for m in per_role)):
         out[k] = dict(zip(("mean", "ci"), mean_ci(s[k])))
     for k in ("pursuer_oob", "evader_oob", "capture", "collision"):
         rate, lo, hi = wilson(int(np.sum(s[k])), len(s[k]))

@@ -133,8 +133,8 @@ def _episode(env: PursuitEvasion, pos, quat, action, length, obstacles, stopped)
     du = jnp.sum(du, axis=0) / jnp.maximum(steps - 1.0, 1.0)
     _, cmd = action_to_ctbr(action, cfg.sim)
     diff = _flown_rates(quat[:-1], quat[1:], cfg.sim.control_dt) - cmd
-    track = jnp.sqrt(jnp.sum(jnp.sum(diff**2, -1) * live[:, None], axis=0) / steps)
-    yaw = jnp.sqrt(jnp.sum(diff[..., 2] ** 2 * live[:, None], axis=0) / steps)
+    per_axis = jnp.sum(diff**2 * live[:, None, None], axis=0) / steps  # (A, 3) mean squares
+    track, yaw = jnp.sqrt(jnp.sum(per_axis, -1)), jnp.sqrt(per_axis[..., 2])
     return {
         "in_fov_rate": jnp.mean(in_fov + forfeit) / horizon,
         "pursuer_oob": jnp.any(left_end[:n]),
