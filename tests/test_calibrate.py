@@ -25,6 +25,9 @@ DURATION = 30.0
 """Seconds of synthetic flight: at 30 s the thrust λ's own std is about 5 % (benchmark)."""
 FAST = FitOptions(bootstrap=6)
 """Few bootstrap refits: the tests check the fit, the uncertainties only for being sane."""
+LINEAR = FitOptions(bootstrap=6, rate_limit=False)
+"""For the readers and refusals: no slew-limit search (the recovery tests cover it), as it
+is most of a fit's time."""
 
 SETS = S.PARAMETER_SETS
 
@@ -40,6 +43,12 @@ def check_recovery(cal, true: S.TrueActuator, cfg: SimConfig, gain_tol=0.05, lam
         assert S.relative_error(fits[c].time_constant, lam) <= lam_tol, (c, fits[c])
         assert S.relative_error(fits[c].gain, gain) <= gain_tol, (c, fits[c])
         assert fits[c].gain_std > 0 and fits[c].time_constant_std > 0
+    for c, limit in zip(("roll", "pitch", "yaw"), true.rate_accel_limit):
+        if limit > 0:
+            assert S.relative_error(fits[c].accel_limit, limit) <= 0.05, (c, fits[c])
+            assert fits[c].accel_limit_std > 0
+        else:  # a limit that never acts is not fitted
+            assert fits[c].accel_limit == 0.0, (c, fits[c])
 
 
 @functools.cache
@@ -55,9 +64,10 @@ def fitted(name: str):
     return calibrate(log.recording, log.cfg.sub_dt, FAST)
 
 
-def test_model_reproduces_the_simulator_exactly():
-    true = SETS["slow"]
-    log = flight("slow", noise=False)
+@pytest.mark.parametrize("name", ["slow", "torque"])
+def test_model_reproduces_the_simulator_exactly(name):
+    true = SETS[name]
+    log = flight(name, noise=False)
     cfg = log.cfg
     for i, c in enumerate(("thrust", "roll", "pitch", "yaw")):
         ch = log.recording.channels[c]
@@ -68,11 +78,15 @@ def test_model_reproduces_the_simulator_exactly():
         d = S.true_delay_steps(true.thrust_delay if i == 0 else true.rate_delay, cfg)
         p = model.prepare(ch, cfg.sub_dt, 40, 0.25)
         gain = (true.thrust_gain, *true.rate_gain)[i]
-        predicted = model.response(p, d, true.smoothing[i], gain, 0.0)
+        limit = (0.0, *true.rate_accel_limit)[i]
+        predicted = model.response(p, d, true.smoothing[i], gain, 0.0, limit)
         np.testing.assert_allclose(predicted, p.y, atol=1e-4 * np.abs(p.y).max(), err_msg=c)
         # One sub-step off is visibly wrong: the comparison can tell.
-        off = model.response(p, d + 1, true.smoothing[i], gain, 0.0)
+        off = model.response(p, d + 1, true.smoothing[i], gain, 0.0, limit)
         assert np.max(np.abs(off - p.y)) > 1e-2 * np.abs(p.y).max()
+        if limit > 0:  # and so is the same channel without its limit
+            free = model.response(p, d, true.smoothing[i], gain, 0.0)
+            assert np.max(np.abs(free - p.y)) > 0.1 * np.abs(p.y).max()
 
 
 @pytest.mark.parametrize("name", list(SETS))
@@ -82,6 +96,7 @@ def test_synthetic_logs_are_recovered(name):
     sim = cal.sim_config()
     assert sim.actuator.rate_gain == pytest.approx(SETS[name].rate_gain, rel=0.05)
     assert sim.actuator.channel_smoothing == pytest.approx(SETS[name].smoothing, rel=0.05)
+    assert sim.actuator.rate_accel_limit == pytest.approx(SETS[name].rate_accel_limit, rel=0.05)
 
 
 def test_recovery_check_can_fail():
@@ -168,6 +183,7 @@ def test_cli_calibrates_a_ulog_into_a_config_train_takes(px4_log, tmp_path, caps
 
     out, fig = tmp_path / "drone.yaml", tmp_path / "fit.png"
     argv = ["calibrate", str(px4_log), "--out", str(out), "--plot", str(fig), "--bootstrap", "4"]
+    argv += ["--no-rate-limit"]
     assert main([*argv, "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     true = SETS["slow"]
@@ -180,6 +196,7 @@ def test_cli_calibrates_a_ulog_into_a_config_train_takes(px4_log, tmp_path, caps
     cfg = load_config("quick", str(out)).env.sim
     assert cfg.actuator.rate_gain == pytest.approx(true.rate_gain, rel=0.05)
     assert cfg.actuator.thrust_delay == pytest.approx(true.thrust_delay, abs=1.6e-3)
+    assert cfg.actuator.rate_accel_limit == (0.0, 0.0, 0.0)
     assert load_yaml(SimConfig, out, SECTIONS["sim"]).actuator == cfg.actuator
     assert main(["config", str(out)]) == 0
     assert "valid train config" in capsys.readouterr().out
@@ -206,7 +223,7 @@ def test_mcap_flight_log_is_calibrated_from_mocap_poses(tmp_path):
     rec = read_recording(path)
     assert rec.channels["roll"].kind == "mean" and rec.hover_thrust == pytest.approx(0.45)
     assert any("62.5 Hz frame lattice" in n for n in rec.notes)
-    cal = calibrate(rec, flight("paper").cfg.sub_dt, FAST)
+    cal = calibrate(rec, flight("paper").cfg.sub_dt, LINEAR)
     true = SETS["paper"]
     # A thrust from twice-differenced 0.1 mm pose noise pins λ only to a few ms at 62.5 Hz:
     # there the check is that the truth lies within the reported uncertainty.
@@ -227,10 +244,10 @@ def test_noisy_mocap_poses_widen_the_thrust_stencil(tmp_path, capsys):
     true, sub = SETS["paper"], flight("paper").cfg.sub_dt
     # Neighbouring poses: the second difference is nearly all noise, and the fit refuses it.
     with pytest.raises(CalibrationError, match="thrust: poor fit"):
-        calibrate(read_mcap(path, stride=1), sub, FAST)
+        calibrate(read_mcap(path, stride=1), sub, LINEAR)
     rec = read_mcap(path)
     assert any("5 poses apart" in n for n in rec.notes)
-    thrust = calibrate(rec, sub, FAST).shared["thrust"]
+    thrust = calibrate(rec, sub, LINEAR).shared["thrust"]
     assert thrust.gain == pytest.approx(true.thrust_gain, rel=0.02)
     # A wider average resolves delay and λ less apart; where the response starts rising on
     # average (delay + λ) stays within two sub-steps of the truth.
@@ -260,17 +277,17 @@ def test_bad_logs_are_refused_with_a_reason(px4_log, tmp_path):
         read_ulog(partial)
     short = read_ulog(px4_log, start=15.0, end=19.0)  # 4 s of the 30 s flight
     with pytest.raises(CalibrationError, match="thrust: too short"):
-        calibrate(short, dt, FAST)
+        calibrate(short, dt, LINEAR)
     rec = read_ulog(px4_log)
     still = _with(rec, "roll", command=np.zeros_like(rec.channels["roll"].command))
     with pytest.raises(CalibrationError, match="roll: no excitation"):
-        calibrate(still, dt, FAST)
+        calibrate(still, dt, LINEAR)
     shuffled = np.random.default_rng(0).permutation(rec.channels["pitch"].response)
     with pytest.raises(CalibrationError, match="pitch: poor fit"):
-        calibrate(_with(rec, "pitch", response=shuffled), dt, FAST)
+        calibrate(_with(rec, "pitch", response=shuffled), dt, LINEAR)
     flipped = _with(rec, "yaw", response=-rec.channels["yaw"].response)
     with pytest.raises(CalibrationError, match="yaw: the response opposes the command"):
-        calibrate(flipped, dt, FAST)
+        calibrate(flipped, dt, LINEAR)
 
 
 def test_cli_refuses_bad_logs_with_exit_2(px4_log, tmp_path, capsys):

@@ -124,3 +124,6 @@ def test_the_calibration_manoeuvre_flies_the_plant_through_the_runtime(tmp_path)
     assert fits["thrust"].gain == pytest.approx(1.0, abs=0.08)
     assert 0.020 < fits["roll"].delay < 0.040
     assert all(0.85 < fits[c].gain < 1.1 for c in ("roll", "pitch"))
+    # The plant's rates are torque-limited, yaw (the rotors' drag alone) far more than roll.
+    assert all(fits[c].accel_limit > 0 for c in ("roll", "pitch", "yaw")), fits
+    assert 2.0 < fits["yaw"].accel_limit < 0.5 * fits["roll"].accel_limit, fits

@@ -63,6 +63,7 @@ class Calibration:
             "channel_smoothing": [round(s[c].time_constant, 6) for c in CHANNELS],
             "thrust_gain": round(self.thrust_gain, 4),
             "rate_gain": [round(s[c].gain, 4) for c in RATES],
+            "rate_accel_limit": [round(s[c].accel_limit, 3) for c in RATES],
         }
 
     def config_data(self) -> dict:
@@ -137,12 +138,22 @@ def _pm(value: float, std: float, scale: float, fmt: str) -> str:
     return f"{format(value * scale, fmt)} ± {s}"
 
 
+def _limit(f: ChannelFit) -> str:
+    """A channel's slew limit and its std, or why there is none."""
+    if f.accel_limit > 0:
+        return _pm(f.accel_limit, f.accel_limit_std, 1, ".1f")
+    return "none" if not math.isnan(f.limit_gain) else "–"
+
+
 def report(cal: Calibration) -> list[str]:
     """The calibration as text lines: a table per fit, the hover thrust, notes."""
     lines = [f"actuator model fitted to {cal.source} (sub-step {cal.sub_dt * 1e3:g} ms)"]
     boot = cal.shared["thrust"].bootstrap
     lines.append(f"± : standard deviation over {boot} block-bootstrap refits")
-    head = f"{'channel':8s} {'delay (ms)':>13s} {'λ (ms)':>13s} {'gain':>15s} {'RMS residual':>16s} {'R²':>5s}"
+    head = (
+        f"{'channel':8s} {'delay (ms)':>13s} {'λ (ms)':>13s} {'gain':>15s} "
+        f"{'limit (/s)':>13s} {'RMS residual':>16s} {'R²':>5s}"
+    )
     for title, fits in (
         ("each channel on its own", cal.free),
         ("as the simulator flies it (one rate delay)", cal.shared),
@@ -154,6 +165,7 @@ def report(cal: Calibration) -> list[str]:
                 f"{c:8s} {_pm(f.delay, f.delay_std, 1e3, '.1f'):>13s} "
                 f"{_pm(f.time_constant, f.time_constant_std, 1e3, '.2f'):>13s} "
                 f"{_pm(f.gain, f.gain_std, 1, '.3f'):>15s} "
+                f"{_limit(f):>13s} "
                 f"{f.rms_residual:>9.3g} {f.unit:6s} {f.r2:>5.2f}"
             )
     h = cal.hover_thrust
@@ -164,6 +176,15 @@ def report(cal: Calibration) -> list[str]:
             else f"; commands converted with {cal.hover_reference:.3f} from {cal.hover_source}"
         )
         lines += ["", f"hover thrust {_pm(h[0], h[1], 1, '.4f')} (PX4 normalized{ref})"]
+    lim = [c for c in RATES if cal.shared[c].accel_limit > 0]
+    if lim:
+        lines += [
+            "",
+            "limit: the largest change of the smoothed rate per second (rad/s², before the "
+            "gain), kept where it lowers the residual by 5 % or more ("
+            + ", ".join(f"{c} {cal.free[c].limit_gain:.0%}" for c in RATES)
+            + "); the config's rate_accel_limit",
+        ]
     lines += [f"note: {n}" for n in cal.notes]
     return lines
 
@@ -205,7 +226,7 @@ def plot(cal: Calibration, rec: Recording, opts: FitOptions, out: str | Path) ->
         f = cal.shared[c]
         ch = rec.channels[c]
         p = model.prepare(ch, cal.sub_dt, max_d, opts.warmup, opts.gap)
-        fitted = model.response(p, f.delay_steps, f.time_constant, f.gain, f.offset)
+        fitted = model.response(p, f.delay_steps, f.time_constant, f.gain, f.offset, f.accel_limit)
         t0 = _busy_window(ch, p.t, 2.0)
         sel = (p.t >= t0) & (p.t <= t0 + 2.0)
         cs = (ch.command_t >= t0 - 0.1) & (ch.command_t <= t0 + 2.0)
@@ -216,7 +237,7 @@ def plot(cal: Calibration, rec: Recording, opts: FitOptions, out: str | Path) ->
         ax.set_ylabel(f"{c} ({ch.unit})")
         ax.set_title(
             f"{c}: delay {f.delay * 1e3:.1f} ms, λ {f.time_constant * 1e3:.2f} ms, gain "
-            f"{f.gain:.3f}, RMS residual {f.rms_residual:.3g} {ch.unit}, R² {f.r2:.2f}",
+            f"{f.gain:.3f}{f', limit {f.accel_limit:.1f}/s' if f.accel_limit > 0 else ''}, RMS residual {f.rms_residual:.3g} {ch.unit}, R² {f.r2:.2f}",
             fontsize=9,
         )
         if row == 0:

@@ -72,6 +72,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         bootstrap=args.bootstrap,
         seed=args.seed,
         min_r2=args.min_r2,
+        rate_limit=not args.no_rate_limit,
     )
     try:
         rec = read_recording(
@@ -103,7 +104,8 @@ def add_command(sub) -> None:
         "calibrate",
         help="fit the simulator's actuator model (delay, λ, gain, hover thrust) to a flight log",
         description="Fit the actuator model's per-channel delay, first-order time constant λ "
-        "and gain (and the hover thrust) by least squares to a logged command → response: a "
+        "and gain (and the hover thrust, and a body rate's torque limit where the log shows "
+        "one) by least squares to a logged command → response: a "
         "PX4 ULog (rate and thrust setpoints against gyro and accelerometer) or an `agilepe "
         "deploy` MCAP log (commands against mocap poses). Writes the simulator config that "
         "`agilepe train --config`, `fly --config` and `eval --env-config` take. README: "
@@ -153,6 +155,11 @@ def add_command(sub) -> None:
         help=f"refuse a channel whose fit explains less of its variance (default {d.min_r2:g})",
     )
     p.add_argument("--seed", type=int, default=d.seed, help=f"bootstrap seed (default {d.seed})")
+    p.add_argument(
+        "--no-rate-limit",
+        action="store_true",
+        help="fit the body rates with delay and lag only, no slew (torque) limit",
+    )
     p.add_argument(
         "--config",
         help="simulator config whose sub-step grid and gravity to use (default: the defaults)",

@@ -1,7 +1,9 @@
 """Least-squares fit of the actuator model (delay, time constant λ, gain) to a logged channel.
 
 The model (`agilepe.calibrate.model`) is y = gain · F_λ(u(t − d)) (+ offset for the body
-rates: a gyro bias), with d a whole number of simulator sub-steps. The fit is separable:
+rates: a gyro bias), with d a whole number of simulator sub-steps; a body rate's filter may
+also be slew-limited (its angular acceleration capped, the simulator's `rate_accel_limit`).
+The fit is separable (the search itself: `agilepe.calibrate.search`):
 
 - gain and offset enter linearly, so for any (d, λ) they are the closed-form least-squares
   solution, and the residual sum of squares RSS(d, λ) is a function of d and λ alone;
@@ -12,7 +14,10 @@ rates: a gyro bias), with d a whole number of simulator sub-steps. The fit is se
   the model class and never stalls in a wrong minimum. It costs an index shift per delay
   (the filter is shift-invariant, one pass per λ serves every d);
 - λ is searched on a log grid, then refined by bounded Brent minimization
-  (`scipy.optimize.minimize_scalar`) around the best grid point.
+  (`scipy.optimize.minimize_scalar`) around the best grid point;
+- a body rate is fitted twice, without and with a slew limit L (a log grid of L by λ, then
+  refined), and keeps the limit only if it lowers the RSS by `min_limit_gain` (5 %): a limit
+  that never acts fits as well as none, and is then left out of the config.
 
 Uncertainties come from a moving-block bootstrap: the log's samples are resampled in blocks
 (0.25 s by default) with replacement, with the command history they belong to, and refitted,
@@ -30,9 +35,19 @@ import math
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from agilepe.calibrate import model
+from agilepe.calibrate.search import (
+    INACTIVE,
+    LIMITS,
+    Best,
+    Space,
+    best_at,
+    lambda_grid,
+    mesh_around,
+    search,
+    shapes,
+)
 from agilepe.calibrate.series import UNITS, CalibrationError, Channel
 
 MIN_EXCITATION = {"thrust": 0.25, "roll": 0.1, "pitch": 0.1, "yaw": 0.1}
@@ -64,6 +79,10 @@ class FitOptions:
     """Fewest scored response samples accepted."""
     min_r2: float = 0.25
     """Smallest share of the response's variance the model must explain."""
+    rate_limit: bool = True
+    """Also try a slew limit on each body rate (a torque limit); False: delay and lag only."""
+    min_limit_gain: float = 0.05
+    """Smallest relative drop of a body rate's RSS that keeps a fitted limit (else none)."""
 
 
 @dataclass(frozen=True)
@@ -85,6 +104,12 @@ class ChannelFit:
     offset: float
     """Constant offset of the response (its unit; a gyro bias). 0 and not fitted for thrust."""
     offset_std: float
+    accel_limit: float
+    """Largest change of the smoothed response per second, before the gain (rad/s² for a
+    body rate); 0: none fitted."""
+    accel_limit_std: float
+    limit_gain: float
+    """Relative drop of the RSS a limit brings over the lag alone (NaN: not tried)."""
     rms_residual: float
     """Root mean square of measured − modelled (the channel's unit)."""
     r2: float
@@ -107,109 +132,6 @@ class ChannelFit:
         out = asdict(self)
         out.pop("profile")
         return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in out.items()}
-
-
-def lambda_grid(max_time_constant: float) -> np.ndarray:
-    """λ candidates (s): 0 (no smoothing) and a log grid from 0.2 ms up to the maximum.
-
-    Coarse (steps of about 35 %): the grid only has to land in the right basin, Brent's method
-    then refines between the best point's neighbours."""
-    return np.concatenate([[0.0], np.geomspace(2e-4, max_time_constant, 24)])
-
-
-def _linear(m: np.ndarray, y: np.ndarray, offset: bool) -> tuple[np.ndarray, ...]:
-    """Closed-form gain, offset and RSS of y ≈ gain · m (+ offset), per row of m (D, N)."""
-    n = y.shape[-1]
-    sy, syy = y.sum(), float(y @ y)
-    sm, smm, smy = m.sum(-1), np.einsum("dn,dn->d", m, m), np.einsum("dn,n->d", m, y)
-    if offset:
-        cmm = smm - sm * sm / n
-        cmy = smy - sm * sy / n
-        gain = cmy / np.where(cmm > 0, cmm, np.inf)
-        off = (sy - gain * sm) / n
-        rss = (syy - sy * sy / n) - gain * cmy
-    else:
-        gain = smy / np.where(smm > 0, smm, np.inf)
-        off = np.zeros_like(gain)
-        rss = syy - gain * smy
-    return gain, off, np.maximum(rss, 0.0)
-
-
-@dataclass(frozen=True)
-class _Best:
-    delay: int
-    lam: float
-    gain: float
-    offset: float
-    rss: float
-
-
-def rss_grid(
-    p: model.Prepared, y: np.ndarray, delays: np.ndarray, lams: np.ndarray, offset: bool
-) -> np.ndarray:
-    """RSS (len(lams), len(delays)) of the best gain (and offset) at every (λ, d)."""
-    out = np.empty((len(lams), len(delays)))
-    for i, lam in enumerate(lams):
-        out[i] = _linear(model.sampled(p, model.filtered(p, lam), delays), y, offset)[2]
-    return out
-
-
-def _at(p: model.Prepared, y: np.ndarray, delay: int, lam: float, offset: bool) -> _Best:
-    """The linear parameters and RSS at one (d, λ)."""
-    m = model.sampled(p, model.filtered(p, lam), np.array([delay]))
-    g, c, r = _linear(m, y, offset)
-    return _Best(delay, lam, float(g[0]), float(c[0]), float(r[0]))
-
-
-def refine(
-    p: model.Prepared, y: np.ndarray, delay: int, lams: np.ndarray, near: int, offset: bool
-) -> _Best:
-    """Brent-refine λ at a fixed delay, between the grid neighbours of grid point `near`."""
-    lo, hi = lams[max(near - 1, 0)], lams[min(near + 1, len(lams) - 1)]
-    best = _at(p, y, delay, float(lams[near]), offset)
-    if hi > lo:
-        res = minimize_scalar(
-            lambda lam: _at(p, y, delay, lam, offset).rss,
-            bounds=(lo, hi),
-            method="bounded",
-            options={"xatol": 1e-6},
-        )
-        cand = _at(p, y, delay, float(res.x), offset)
-        if cand.rss < best.rss:
-            best = cand
-    return best
-
-
-COARSE_SAMPLES = 2000
-"""Samples the global delay search looks at (evenly thinned); the neighbourhood of its best
-delay is then searched with every sample. The basin of the right delay is wide (a fraction of
-the excitation's shortest hold), so a thinned log finds it; precision needs all samples."""
-NEAR = 4
-"""Delays (sub-steps) either side of the coarse best that are searched with every sample."""
-
-
-def search(
-    p: model.Prepared, y: np.ndarray, delays: np.ndarray, lams: np.ndarray, offset: bool
-) -> tuple[_Best, np.ndarray]:
-    """The best (d, λ, gain, offset) over the delay grid and λ (grid, then refined), and the
-    grid's RSS (len(lams), len(delays)): exact near the best delay, elsewhere from the
-    thinned samples scaled to the whole log."""
-    stride = p.samples // COARSE_SAMPLES
-    if stride > 1 and len(delays) > 2 * NEAR + 1:
-        sel = slice(None, None, stride)
-        grid = rss_grid(p.take(sel), y[sel], delays, lams, offset) * (p.samples / len(y[sel]))
-        di = int(np.argmin(grid.min(axis=0)))
-        near = np.abs(delays - delays[di]) <= NEAR
-        grid[:, near] = rss_grid(p, y, delays[near], lams, offset)
-    else:
-        grid = rss_grid(p, y, delays, lams, offset)
-    li, di = np.unravel_index(np.argmin(grid), grid.shape)
-    # The grid's best delay may shift by one once λ is refined: try its neighbours too.
-    cands = [
-        refine(p, y, int(delays[j]), lams, int(np.argmin(grid[:, j])), offset)
-        for j in range(max(di - 1, 0), min(di + 2, len(delays)))
-    ]
-    return min(cands, key=lambda b: b.rss), grid
 
 
 def _blocks(n: int, block: int, rng: np.random.Generator) -> np.ndarray:
@@ -280,13 +202,24 @@ def fit_group(
         preps.append(p)
     ys = [p.y for p in preps]
     offsets = [ch.name != "thrust" for ch in chans]
-    free, shared, grids = _fit(preps, ys, offsets, delays, lams)
+    linear = Space(shapes(lams))
+    searched = [search(p, y, delays, linear, off) for p, y, off in zip(preps, ys, offsets)]
+    spaces, gains = [linear] * len(chans), [math.nan] * len(chans)
+    if opts.rate_limit:
+        for j, (ch, p) in enumerate(zip(chans, preps)):
+            if ch.name in LIMITED:
+                spaces[j], searched[j], gains[j] = _limit_or_not(p, delays, lams, searched[j], opts)
+    free, shared, grids = _fit(preps, ys, offsets, delays, spaces, searched)
     for ch, p, f, sh in zip(chans, preps, free, shared):  # before spending time on refits
         _verify(ch, p, f, delays, sub_dt, opts)
         _verify(ch, p, sh, delays, sub_dt, opts)
     rng = np.random.default_rng(opts.seed)
-    boot_free: list[list[_Best]] = [[] for _ in chans]
-    boot_shared: list[list[_Best]] = [[] for _ in chans]
+    boot_free: list[list[Best]] = [[] for _ in chans]
+    boot_shared: list[list[Best]] = [[] for _ in chans]
+    # A limited channel's refits search a fine mesh around its fits, filtered once here (the
+    # resampling keeps each sample's command history, so the outputs are the refits' too).
+    meshes = [mesh_around(p, [f, sh], lams) if sp.limited else None
+              for p, f, sh, sp in zip(preps, free, shared, spaces)]  # fmt: skip
     # Channels sampled together (the three gyro axes) are resampled together: the same blocks
     # keep whatever their errors share.
     together = all(np.array_equal(p.t, preps[0].t) for p in preps)
@@ -302,42 +235,73 @@ def fit_group(
         lo, hi = min(b.delay for b in free) - 10, max(b.delay for b in free) + 10
         sub_d = delays[(delays >= lo) & (delays <= hi)]
         k = [int(np.searchsorted(lams, b.lam)) for b in free]
-        sub_l = lams[max(min(k) - 6, 0) : max(k) + 7]
-        f, s, _ = _fit(subs, ys, offsets, sub_d, sub_l)
+        sub = Space(shapes(lams[max(min(k) - 6, 0) : max(k) + 7]))
+        f, s, _ = _fit(subs, ys, offsets, sub_d, [m or sub for m in meshes])
         for j in range(len(chans)):
             boot_free[j].append(f[j])
             boot_shared[j].append(s[j])
 
     def results(bests, boots):
         return [
-            _result(ch, p, b, g, delays, boot, sub_dt, opts)
-            for ch, p, b, g, boot in zip(chans, preps, bests, grids, boots)
+            _result(ch, p, b, g, boot, sub_dt, gain)
+            for ch, p, b, g, boot, gain in zip(chans, preps, bests, grids, boots, gains)
         ]
 
     return GroupFit(free=results(free, boot_free), shared=results(shared, boot_shared))
 
 
-def _fit(preps, ys, offsets, delays, lams) -> tuple[list[_Best], list[_Best], list[np.ndarray]]:
-    """Each channel's best (d, λ, gain, offset), the same with one shared d, and the grids."""
-    free, grids = [], []
-    for p, y, off in zip(preps, ys, offsets):
-        best, grid = search(p, y, delays, lams, off)
-        free.append(best)
-        grids.append(grid)
+LIMITED = ("roll", "pitch", "yaw")
+"""Channels a slew limit is tried on (the simulator limits the body rates only)."""
+
+
+SKIP_BELOW = 0.005
+"""A limited grid that lowers the RSS by less than this share is not refined: refinement gains
+a few per cent at most (6 % measured), short of min_limit_gain from so little."""
+
+
+def _limit_or_not(
+    p: model.Prepared, delays: np.ndarray, lams: np.ndarray, linear: tuple, opts: FitOptions
+) -> tuple[Space, tuple[Best, np.ndarray], float]:
+    """The channel's model class: with a slew limit if one lowers the RSS by min_limit_gain
+    and lies inside the grid of limits; its space, search result and the relative drop."""
+    # Every other λ and a fine grid of L: the fit is far more sensitive to the slope than to
+    # the lag beside it, and Nelder–Mead refines both.
+    space = Space(shapes(lams[::2], LIMITS))
+    base = linear[0].rss
+    # Without a limit that acts, the limited grid fits no better than the lag alone (it holds
+    # the lag's shapes with a slope too steep to matter): then refining it is time lost.
+    best, grid = search(p, p.y, delays, space, True, refine_below=(1.0 - SKIP_BELOW) * base)
+    gain = 1.0 - best.rss / base if base > 0 else 0.0
+    if gain >= opts.min_limit_gain and best.limit < INACTIVE:
+        return space, (best, grid), gain
+    return Space(shapes(lams)), linear, gain
+
+
+def _fit(
+    preps, ys, offsets, delays, spaces: list[Space], searched: list | None = None
+) -> tuple[list[Best], list[Best], list[np.ndarray]]:
+    """Each channel's best (d, shape, gain, offset), the same with one shared d, and the
+    grids; `searched` gives each channel's own search when it has already run."""
+    if searched is None:
+        searched = [
+            search(p, y, delays, sp, off) for p, y, sp, off in zip(preps, ys, spaces, offsets)
+        ]
+    free = [b for b, _ in searched]
+    grids = [g for _, g in searched]
     if len(preps) == 1:
         return free, free, grids
     total = sum(p.samples * np.log(np.maximum(g.min(axis=0), 1e-300)) for p, g in zip(preps, grids))
     j = int(np.argmin(total))
     shared = [
-        refine(p, y, int(delays[j]), lams, int(np.argmin(g[:, j])), off)
-        for p, y, g, off in zip(preps, ys, grids, offsets)
+        best_at(p, y, int(delays[j]), sp, g[:, j], off)
+        for p, y, g, sp, off in zip(preps, ys, grids, spaces, offsets)
     ]
     return free, shared, grids
 
 
-def _verify(ch: Channel, p: model.Prepared, b: _Best, delays, sub_dt: float, opts) -> None:
+def _verify(ch: Channel, p: model.Prepared, b: Best, delays, sub_dt: float, opts) -> None:
     """Refuse a fit that does not describe the log: poor, inverted, or at a search limit."""
-    fitted = model.response(p, b.delay, b.lam, b.gain, b.offset)
+    fitted = model.response(p, b.delay, b.lam, b.gain, b.offset, b.limit)
     resid = p.y - fitted
     tss = float(np.sum((p.y - p.y.mean()) ** 2))
     r2 = 1.0 - float(resid @ resid) / tss if tss > 0 else 0.0
@@ -358,6 +322,11 @@ def _verify(ch: Channel, p: model.Prepared, b: _Best, delays, sub_dt: float, opt
             f"{ch.name}: the fitted delay reaches the search limit {max_d * sub_dt * 1e3:.0f} ms; "
             "raise --max-delay, or check that the command and response clocks agree"
         )
+    if 0.0 < b.limit <= 1.01 * LIMITS[0]:
+        raise CalibrationError(
+            f"{ch.name}: the fitted slew limit reaches the search limit {LIMITS[0]:g} "
+            f"{ch.unit}/s: the response barely follows the command"
+        )
     if b.lam >= 0.99 * opts.max_time_constant:
         raise CalibrationError(
             f"{ch.name}: the fitted time constant reaches the search limit "
@@ -366,9 +335,9 @@ def _verify(ch: Channel, p: model.Prepared, b: _Best, delays, sub_dt: float, opt
         )
 
 
-def _result(ch, p, b, grid, delays, boot, sub_dt, opts) -> ChannelFit:
+def _result(ch, p, b: Best, grid, boot: list[Best], sub_dt: float, gain: float) -> ChannelFit:
     """The fit's figures."""
-    fitted = model.response(p, b.delay, b.lam, b.gain, b.offset)
+    fitted = model.response(p, b.delay, b.lam, b.gain, b.offset, b.limit)
     resid = p.y - fitted
     tss = float(np.sum((p.y - p.y.mean()) ** 2))
     r2 = 1.0 - float(resid @ resid) / tss if tss > 0 else 0.0
@@ -388,6 +357,9 @@ def _result(ch, p, b, grid, delays, boot, sub_dt, opts) -> ChannelFit:
         gain_std=std([r.gain for r in boot]),
         offset=b.offset,
         offset_std=std([r.offset for r in boot]) if ch.name != "thrust" else 0.0,
+        accel_limit=b.limit,
+        accel_limit_std=std([r.limit for r in boot]) if b.limit > 0 else 0.0,
+        limit_gain=gain,
         rms_residual=float(np.sqrt(np.mean(resid**2))),
         r2=r2,
         samples=p.samples,

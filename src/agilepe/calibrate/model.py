@@ -6,9 +6,11 @@ smooths it with the exact zero-order-hold first-order filter o_i = o_{i-1} + α 
 log: the command is held (zero-order) on a grid of sub-steps dt, so a fit's delay is a whole
 number of the simulator's sub-steps, and its λ and gain mean what the simulator means.
 
-The filter is linear and time-invariant and starts settled on the first command, so the
-output for delay d is the output for delay 0 shifted by d sub-steps: one filter pass per λ
-serves every candidate delay (the grid search over delays costs an index shift each).
+A body-rate channel may also be slew-limited, as the simulator's `rate_accel_limit` is: each
+sub-step's change α (v_i − o_{i−1}) is clipped to ± L·dt, before the gain (a torque limit).
+That filter is no longer linear, but it is still time-invariant and starts settled, so the
+output for delay d is the output for delay 0 shifted by d sub-steps: one filter pass per
+(λ, L) serves every candidate delay (the grid search over delays costs an index shift each).
 """
 
 from __future__ import annotations
@@ -138,11 +140,39 @@ def prepare(
     )
 
 
-def filtered(p: Prepared, lam: float) -> np.ndarray:
-    """Unit-gain filter output on the padded grid (pad + n,), delay 0, settled at the start."""
+def filtered(p: Prepared, lam: float, limit: float = 0.0) -> np.ndarray:
+    """Unit-gain filter output on the padded grid (pad + n,), delay 0, settled at the start;
+    `limit` > 0 caps its slope (the channel's unit per s, before the gain)."""
     a = alpha(lam, p.dt)
     v = np.concatenate([np.full(p.pad, p.u[0]), p.u])
-    out, _ = lfilter([a], [1.0, a - 1.0], v, zi=[(1.0 - a) * v[0]])
+    if limit <= 0.0:
+        out, _ = lfilter([a], [1.0, a - 1.0], v, zi=[(1.0 - a) * v[0]])
+        return out
+    # A plain-float loop: one pass is a few ms, where numpy's per-element overhead would
+    # cost ten times that and the clip keeps the recursion from being a linear filter.
+    step, o = limit * p.dt, float(v[0])
+    out = [0.0] * len(v)
+    for i, x in enumerate(v.tolist()):
+        d = a * (x - o)
+        o += step if d > step else (-step if d < -step else d)
+        out[i] = o
+    return np.asarray(out)
+
+
+def filtered_many(p: Prepared, shapes: np.ndarray) -> np.ndarray:
+    """Unit-gain outputs (K, pad + n) for K (λ, limit) pairs at once (limit 0: none).
+
+    The recursion runs once over time with the K filters side by side, so a grid of shapes
+    costs about one pass instead of K."""
+    shapes = np.asarray(shapes, np.float64).reshape(-1, 2)
+    a = np.array([alpha(lam, p.dt) for lam in shapes[:, 0]])
+    step = np.where(shapes[:, 1] > 0, shapes[:, 1] * p.dt, np.inf)
+    v = np.concatenate([np.full(p.pad, p.u[0]), p.u])
+    out = np.empty((len(a), len(v)))
+    o = np.full(len(a), v[0])
+    for i, x in enumerate(v.tolist()):
+        o = o + np.clip(a * (x - o), -step, step)
+        out[:, i] = o
     return out
 
 
@@ -170,6 +200,8 @@ def sampled(p: Prepared, out: np.ndarray, delays: np.ndarray) -> np.ndarray:
     return (right - left) / ((p.span[:, 0] + p.span[:, 1]) / 2)
 
 
-def response(p: Prepared, delay: int, lam: float, gain: float, offset: float) -> np.ndarray:
+def response(
+    p: Prepared, delay: int, lam: float, gain: float, offset: float, limit: float = 0.0
+) -> np.ndarray:
     """The modelled response at every sample (N,)."""
-    return gain * sampled(p, filtered(p, lam), np.array([delay]))[0] + offset
+    return gain * sampled(p, filtered(p, lam, limit), np.array([delay]))[0] + offset

@@ -37,6 +37,8 @@ class TrueActuator:
     """λ (s) per channel [thrust, roll, pitch, yaw]."""
     thrust_gain: float = 1.0
     rate_gain: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    rate_accel_limit: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Slew limit (rad/s², before the gain) per rate axis; 0: none."""
     thrust_noise: float = 0.10
     """Per-step multiplicative gain noise amplitude of thrust (the simulator's ±10 %)."""
     rate_noise: float = 0.30
@@ -58,6 +60,7 @@ class TrueActuator:
                 channel_smoothing=tuple(self.smoothing),
                 thrust_gain=self.thrust_gain,
                 rate_gain=tuple(self.rate_gain),
+                rate_accel_limit=tuple(self.rate_accel_limit),
             ),
             randomization=RandomizationConfig(
                 thrust_gain_error=0.0,
@@ -108,9 +111,16 @@ PARAMETER_SETS: dict[str, TrueActuator] = {
         thrust_noise=0.05,
         rate_noise=0.15,
     ),
+    "torque": TrueActuator(
+        rate_delay=0.025,
+        smoothing=(0.0064, 0.008, 0.008, 0.005),
+        rate_gain=(1.0, 0.95, 0.9),
+        rate_accel_limit=(60.0, 45.0, 25.0),
+    ),
 }
 """Known actuators the tests and `benchmarks/calibrate_synthetic.py` recover: the paper's,
-one slower and one faster with non-unit gains and per-channel λ."""
+one slower and one faster with non-unit gains and per-channel λ, and one whose rates are
+torque-limited (yaw strongly, as a small quadrotor's)."""
 
 
 @functools.partial(jax.jit, static_argnames="cfg")
