@@ -129,9 +129,21 @@ def step1(args, fly) -> tuple[Calibration, dict]:
     return cal, extra
 
 
-def first_order_step(delay: float, lam: float) -> tuple[float, float]:
-    """(time to 10 %, 10 → 90 % rise) of a step through delay + first-order lag λ."""
-    return delay + lam * math.log(1 / 0.9), lam * math.log(9.0)
+def model_step(delay: float, lam: float, limit: float, size: float) -> tuple[float, float]:
+    """(time to 10 %, 10 → 90 % rise) of a step of `size` through delay + first-order lag λ
+    whose slope is capped at `limit` (0: none), integrated at 0.1 ms."""
+    if limit <= 0.0:
+        return delay + lam * math.log(1 / 0.9), lam * math.log(9.0)
+    dt, o, t, marks = 1e-4, 0.0, 0.0, {}
+    target = abs(size)
+    while 0.9 not in marks:
+        rate = (target - o) / lam if lam > 0 else math.inf
+        o = min(o + min(rate, limit) * dt, target) if lam > 0 else min(o + limit * dt, target)
+        t += dt
+        for share in (0.1, 0.9):
+            if share not in marks and o >= share * target:
+                marks[share] = t
+    return delay + marks[0.1], marks[0.9] - marks[0.1]
 
 
 def step_comparison(cal: Calibration, plant_cfg) -> list[dict]:
@@ -144,7 +156,7 @@ def step_comparison(cal: Calibration, plant_cfg) -> list[dict]:
     for channel, size in CHANNEL_STEPS:
         m = step_metrics(*plant_step(plant, channel, size, 0.6))
         f = cal.shared[channel]
-        d10, rise = first_order_step(f.delay, f.time_constant)
+        d10, rise = model_step(f.delay, f.time_constant, f.accel_limit, size)
         rows.append({
             "channel": channel, "size": size,
             "plant_delay": m.delay + plant_cfg.command_latency, "plant_rise": m.rise,
@@ -395,7 +407,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     cal, extra = step1(args, fly)
     print("\n".join(report(cal)))
-    print("\nstep responses: the plant against the fitted delay + first-order lag")
+    print("\nstep responses: the plant against the fitted model (delay, lag, slew limit)")
     print("\n".join(step_table(extra["steps"])))
     print(f"\nwrote {args.out} (flight {extra['flight_seconds']:.0f} s, fit "
           f"{extra['fit_seconds']:.0f} s)")  # fmt: skip

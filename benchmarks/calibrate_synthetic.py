@@ -5,9 +5,9 @@ per-step gain noise on), is recorded as PX4 would record it (250 Hz gyro/acceler
 noise and bias, 0.3 ms timestamp jitter) or as `agilepe deploy` logs it (62.5 Hz mocap poses,
 0.1 mm noise), and is calibrated; every figure is printed next to its truth, with the
 block-bootstrap standard deviation and whether it is within the acceptance (delay ±1
-sub-step, λ and gain ±5 %).
+sub-step, λ, gain and a body rate's slew limit ±5 %; no limit fitted where there is none).
 
-    python benchmarks/calibrate_synthetic.py [--sets paper slow fast walk] [--seeds 0 1]
+    python benchmarks/calibrate_synthetic.py [--sets paper slow fast torque walk] [--seeds 0 1]
         [--duration 30] [--bootstrap 50] [--mcap] [--json]
 """
 
@@ -53,11 +53,21 @@ def rows(name: str, true: S.TrueActuator, cal, cfg) -> list[dict]:
                 "std": sd, "error": v - t, "within": bool(ok),
                 "rms_residual": f.rms_residual, "r2": f.r2,
             })  # fmt: skip
+        if c == "thrust":
+            continue
+        lim = true.rate_accel_limit[i - 1]
+        # A true limit is recovered within 5 %; where there is none, none may be fitted.
+        ok = S.relative_error(f.accel_limit, lim) <= 0.05 if lim > 0 else f.accel_limit == 0.0
+        out.append({
+            "set": name, "channel": c, "parameter": "limit", "true": lim,
+            "fitted": f.accel_limit, "std": f.accel_limit_std, "error": f.accel_limit - lim,
+            "within": bool(ok), "rms_residual": f.rms_residual, "r2": f.r2,
+        })  # fmt: skip
     return out
 
 
 def coverage(every: list[dict]) -> dict:
-    """How often the truth lies within 1 and 2 bootstrap std of the fit (λ and gain)."""
+    """How often the truth lies within 1 and 2 bootstrap std of the fit (λ, gain, limit)."""
     import numpy as np
 
     z = np.array(
@@ -142,7 +152,7 @@ def main() -> None:
     z = coverage(every)
     if z["n"]:
         print(
-            f"λ and gain: {z['within_1sd']:.0%} of errors within 1 std, {z['within_2sd']:.0%} "
+            f"λ, gain and limit: {z['within_1sd']:.0%} of errors within 1 std, {z['within_2sd']:.0%} "
             f"within 2 (a calibrated std: 68 %, 95 %); largest |error|/std {z['max']:.2f}"
         )
 

@@ -292,9 +292,10 @@ def _fit(
         return free, free, grids
     total = sum(p.samples * np.log(np.maximum(g.min(axis=0), 1e-300)) for p, g in zip(preps, grids))
     j = int(np.argmin(total))
+    # A channel whose own best delay is the shared one has its refined fit there already.
     shared = [
-        best_at(p, y, int(delays[j]), sp, g[:, j], off)
-        for p, y, g, sp, off in zip(preps, ys, grids, spaces, offsets)
+        f if f.delay == int(delays[j]) else best_at(p, y, int(delays[j]), sp, g[:, j], off)
+        for p, y, g, sp, off, f in zip(preps, ys, grids, spaces, offsets, free)
     ]
     return free, shared, grids
 

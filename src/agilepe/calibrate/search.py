@@ -184,7 +184,7 @@ def refine(
     x0 = np.array([math.log(max(lam, lam_min)), math.log(lim)])
     res = minimize(
         rss, x0, method="Nelder-Mead",
-        options={"xatol": 1e-3, "fatol": 1e-9 * best.rss, "initial_simplex": x0 + SIMPLEX},
+        options={"xatol": 2e-3, "fatol": 1e-7 * best.rss, "initial_simplex": x0 + SIMPLEX},
     )  # fmt: skip
     lam_x = float(np.clip(math.exp(res.x[0]), lam_min, lam_max))
     cand = at(p, y, delay, lam_x, offset, math.exp(res.x[1]))
