@@ -315,3 +315,19 @@ def test_cli_refuses_bad_logs_with_exit_2(px4_log, tmp_path, capsys):
         assert not (tmp_path / "x.yaml").exists()
     code = main(["calibrate", str(px4_log), "--out", str(tmp_path / "x.txt")])
     assert code == 2 and "must end in one of .yaml" in capsys.readouterr().err
+
+
+def test_mesh_vertex_finds_a_tilted_quadratic_minimum():
+    """The bootstrap's mesh interpolation: the minimum of a quadratic whose valley runs
+    diagonally (as λ and the limit trade) is found between the mesh points, cross term
+    included; at the mesh's edge it stays on the mesh point."""
+    from agilepe.calibrate.search import _vertex
+
+    i, j = np.meshgrid(np.arange(7.0), np.arange(7.0), indexing="ij")
+    x0, z0 = 3.3, 2.6
+    r = (i - x0) ** 2 + 1.6 * (i - x0) * (j - z0) + (j - z0) ** 2 + 5.0
+    k = np.unravel_index(np.argmin(r), r.shape)
+    assert _vertex(r, *k) == pytest.approx((x0, z0), abs=1e-9)
+    # Without the cross term (each axis on its own) the answer is measurably off.
+    assert abs(k[0] + 0.5 * (r[k[0] - 1, k[1]] - r[k[0] + 1, k[1]]) / 2.0 - x0) > 0.1
+    assert _vertex(r, 0, 3) == (0.0, 3.0)

@@ -95,6 +95,7 @@ def test_the_calibration_flight_measures_the_vehicles_actuator(tmp_path, actuato
     # 0.45: every command arrives 0.5 / 0.45 times too strong, and the fit says so.
     assert act["thrust_gain"] == pytest.approx(0.5 / 0.45, rel=0.02)
     assert np.allclose(act["rate_gain"], 1.0, rtol=0.05)
+    assert act["rate_accel_limit"] == [0.0, 0.0, 0.0]  # the vehicle's torque is not limited
 
 
 def test_the_excitation_is_the_calibration_flights_and_options_shape_it():
