@@ -236,7 +236,7 @@ def fit_group(
         sub_d = delays[(delays >= lo) & (delays <= hi)]
         k = [int(np.searchsorted(lams, b.lam)) for b in free]
         sub = Space(shapes(lams[max(min(k) - 6, 0) : max(k) + 7]))
-        f, s, _ = _fit(subs, ys, offsets, sub_d, [m or sub for m in meshes])
+        f, s, _ = _fit(subs, ys, offsets, sub_d, [sub if m is None else m for m in meshes])
         for j in range(len(chans)):
             boot_free[j].append(f[j])
             boot_shared[j].append(s[j])

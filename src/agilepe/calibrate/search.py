@@ -5,13 +5,14 @@ time constant λ and, for a body rate, a slew limit L (0: none). gain and offset
 linearly, so for any (d, λ, L) they have a closed form and the residual sum of squares RSS is
 a function of the shape and d alone. d is searched exhaustively on its integer grid (an index
 shift per delay, `agilepe.calibrate.model`); the shape on a grid of candidates, then refined
-by bounded Brent minimization around the best grid point — for a limited shape by turns in
-λ and in log L, twice, since the two trade off against each other (a slower lag or a lower
-slope explain the same late response).
+around the best grid point — λ alone by bounded Brent minimization, a limited shape by
+Nelder–Mead in (log λ, log L), since the two trade off along a curved valley (a slower lag or
+a lower slope explain the same late response).
 
-The bootstrap's refits cannot afford Brent on a slew-limited shape (each evaluation is a
-pass of a nonlinear recursion in Python): they search a fine mesh of shapes around the fit,
-whose outputs are computed once, and interpolate the mesh's minimum by a parabola per axis.
+The bootstrap's refits cannot afford Nelder–Mead on a slew-limited shape (each evaluation is
+a pass of a nonlinear recursion in Python): they search a fine mesh of shapes around the fit,
+whose outputs are computed once, and move to the minimum of a quadratic through the mesh's
+best 3 × 3 points.
 """
 
 from __future__ import annotations
@@ -161,7 +162,8 @@ def _brent(f, lo: float, hi: float, xatol: float) -> float | None:
 def refine(
     p: model.Prepared, y: np.ndarray, delay: int, space: Space, k: int, offset: bool
 ) -> Best:
-    """Brent-refine the shape at a fixed delay, between the grid neighbours of shape `k`."""
+    """Refine shape `k` at a fixed delay: λ by Brent between its grid neighbours, a limited
+    shape by Nelder–Mead from it."""
     lam, lim = (float(x) for x in space.shapes[k])
     best = at(p, y, delay, lam, offset, lim)
     lam_lo, lam_hi = _neighbours(space.shapes[space.shapes[:, 1] == lim, 0], lam)
