@@ -137,9 +137,8 @@ def model_step(delay: float, lam: float, limit: float, size: float) -> tuple[flo
     dt, o, t, marks = 1e-4, 0.0, 0.0, {}
     target = abs(size)
     while 0.9 not in marks:
-        rate = (target - o) / lam if lam > 0 else math.inf
-        o = min(o + min(rate, limit) * dt, target) if lam > 0 else min(o + limit * dt, target)
-        t += dt
+        rate = limit if lam <= 0 else min((target - o) / lam, limit)
+        o, t = min(o + rate * dt, target), t + dt
         for share in (0.1, 0.9):
             if share not in marks and o >= share * target:
                 marks[share] = t

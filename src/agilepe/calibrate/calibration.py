@@ -16,11 +16,9 @@ import numpy as np
 import yaml
 
 from agilepe.calibrate.fit import ChannelFit, FitOptions, check_channels, fit_channel, fit_group
-from agilepe.calibrate.series import CHANNELS, CalibrationError, Recording
+from agilepe.calibrate.series import CHANNELS, RATES, CalibrationError, Recording
 from agilepe.config import SECTIONS, ConfigError, from_dict, read_yaml, section_data, to_dict
 from agilepe.sim.config import SimConfig
-
-RATES = ("roll", "pitch", "yaw")
 
 
 @dataclass(frozen=True)

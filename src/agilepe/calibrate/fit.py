@@ -48,7 +48,7 @@ from agilepe.calibrate.search import (
     search,
     shapes,
 )
-from agilepe.calibrate.series import UNITS, CalibrationError, Channel
+from agilepe.calibrate.series import RATES, UNITS, CalibrationError, Channel
 
 MIN_EXCITATION = {"thrust": 0.25, "roll": 0.1, "pitch": 0.1, "yaw": 0.1}
 """Smallest standard deviation of a channel's command (its unit) that is called excitation."""
@@ -207,8 +207,10 @@ def fit_group(
     spaces, gains = [linear] * len(chans), [math.nan] * len(chans)
     if opts.rate_limit:
         for j, (ch, p) in enumerate(zip(chans, preps)):
-            if ch.name in LIMITED:
-                spaces[j], searched[j], gains[j] = _limit_or_not(p, delays, lams, searched[j], opts)
+            if ch.name in RATES:  # the simulator limits the body rates only
+                limited, gains[j] = _limit_or_not(p, delays, lams, searched[j][0].rss, opts)
+                if limited is not None:
+                    spaces[j], searched[j] = limited
     free, shared, grids = _fit(preps, ys, offsets, delays, spaces, searched)
     for ch, p, f, sh in zip(chans, preps, free, shared):  # before spending time on refits
         _verify(ch, p, f, delays, sub_dt, opts)
@@ -223,6 +225,12 @@ def fit_group(
     # Channels sampled together (the three gyro axes) are resampled together: the same blocks
     # keep whatever their errors share.
     together = all(np.array_equal(p.t, preps[0].t) for p in preps)
+    # Near the fit: delays within ±10 sub-steps, λ within ±6 grid points.
+    lo, hi = min(b.delay for b in free) - 10, max(b.delay for b in free) + 10
+    sub_d = delays[(delays >= lo) & (delays <= hi)]
+    k = [int(np.searchsorted(lams, b.lam)) for b in free]
+    sub = Space(shapes(lams[max(min(k) - 6, 0) : max(k) + 7]))
+    boot_spaces = [sub if m is None else m for m in meshes]
     for _ in range(opts.bootstrap):
         subs, ys = [], []
         for j, p in enumerate(preps):
@@ -231,12 +239,7 @@ def fit_group(
                 idx = _blocks(p.samples, int(round(opts.block / max(spacing, 1e-9))), rng)
             subs.append(p.take(idx))
             ys.append(p.y[idx])
-        # Near the fit: delays within ±10 sub-steps, λ within ±6 grid points.
-        lo, hi = min(b.delay for b in free) - 10, max(b.delay for b in free) + 10
-        sub_d = delays[(delays >= lo) & (delays <= hi)]
-        k = [int(np.searchsorted(lams, b.lam)) for b in free]
-        sub = Space(shapes(lams[max(min(k) - 6, 0) : max(k) + 7]))
-        f, s, _ = _fit(subs, ys, offsets, sub_d, [sub if m is None else m for m in meshes])
+        f, s, _ = _fit(subs, ys, offsets, sub_d, boot_spaces)
         for j in range(len(chans)):
             boot_free[j].append(f[j])
             boot_shared[j].append(s[j])
@@ -250,31 +253,27 @@ def fit_group(
     return GroupFit(free=results(free, boot_free), shared=results(shared, boot_shared))
 
 
-LIMITED = ("roll", "pitch", "yaw")
-"""Channels a slew limit is tried on (the simulator limits the body rates only)."""
-
-
 SKIP_BELOW = 0.005
 """A limited grid that lowers the RSS by less than this share is not refined: refinement gains
 a few per cent at most (6 % measured), short of min_limit_gain from so little."""
 
 
 def _limit_or_not(
-    p: model.Prepared, delays: np.ndarray, lams: np.ndarray, linear: tuple, opts: FitOptions
-) -> tuple[Space, tuple[Best, np.ndarray], float]:
-    """The channel's model class: with a slew limit if one lowers the RSS by min_limit_gain
-    and lies inside the grid of limits; its space, search result and the relative drop."""
+    p: model.Prepared, delays: np.ndarray, lams: np.ndarray, base: float, opts: FitOptions
+) -> tuple[tuple[Space, tuple[Best, np.ndarray]] | None, float]:
+    """A slew limit for a rate channel whose lag-only fit has RSS `base`: its space and search
+    result if it lowers the RSS by min_limit_gain and lies inside the grid of limits (else
+    None), and the relative drop."""
     # Every other λ and a fine grid of L: the fit is far more sensitive to the slope than to
     # the lag beside it, and Nelder–Mead refines both.
     space = Space(shapes(lams[::2], LIMITS))
-    base = linear[0].rss
     # Without a limit that acts, the limited grid fits no better than the lag alone (it holds
     # the lag's shapes with a slope too steep to matter): then refining it is time lost.
     best, grid = search(p, p.y, delays, space, True, refine_below=(1.0 - SKIP_BELOW) * base)
     gain = 1.0 - best.rss / base if base > 0 else 0.0
     if gain >= opts.min_limit_gain and best.limit < INACTIVE:
-        return space, (best, grid), gain
-    return Space(shapes(lams)), linear, gain
+        return (space, (best, grid)), gain
+    return None, gain
 
 
 def _fit(

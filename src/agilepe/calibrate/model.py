@@ -140,11 +140,16 @@ def prepare(
     )
 
 
+def _padded(p: Prepared) -> np.ndarray:
+    """The held command on the padded grid (pad + n,): settled on the first command before it."""
+    return np.concatenate([np.full(p.pad, p.u[0]), p.u])
+
+
 def filtered(p: Prepared, lam: float, limit: float = 0.0) -> np.ndarray:
     """Unit-gain filter output on the padded grid (pad + n,), delay 0, settled at the start;
     `limit` > 0 caps its slope (the channel's unit per s, before the gain)."""
     a = alpha(lam, p.dt)
-    v = np.concatenate([np.full(p.pad, p.u[0]), p.u])
+    v = _padded(p)
     if limit <= 0.0:
         out, _ = lfilter([a], [1.0, a - 1.0], v, zi=[(1.0 - a) * v[0]])
         return out
@@ -167,7 +172,7 @@ def filtered_many(p: Prepared, shapes: np.ndarray) -> np.ndarray:
     shapes = np.asarray(shapes, np.float64).reshape(-1, 2)
     a = np.array([alpha(lam, p.dt) for lam in shapes[:, 0]])
     step = np.where(shapes[:, 1] > 0, shapes[:, 1] * p.dt, np.inf)
-    v = np.concatenate([np.full(p.pad, p.u[0]), p.u])
+    v = _padded(p)
     out = np.empty((len(a), len(v)))
     o = np.full(len(a), v[0])
     for i, x in enumerate(v.tolist()):

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 CHANNELS = ("thrust", "roll", "pitch", "yaw")
+RATES = CHANNELS[1:]
+"""The body-rate channels (the simulator gives them one delay, and may limit their slope)."""
 """The actuator model's channels, in the simulator's order [T, ωx, ωy, ωz]."""
 UNITS = {"thrust": "m/s²", "roll": "rad/s", "pitch": "rad/s", "yaw": "rad/s"}
 
