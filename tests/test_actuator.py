@@ -1,5 +1,6 @@
 """Actuator response: delay, smoothing, gains, in-episode noise and delay walk; randomization."""
 
+import dataclasses
 import math
 
 import jax
@@ -330,3 +331,82 @@ def test_rate_acceleration_limit_turns_a_step_into_a_ramp_of_that_slope():
 def test_rate_acceleration_limit_is_validated():
     with pytest.raises(ConfigError, match="rate_accel_limit"):
         ActuatorConfig(rate_accel_limit=(0.0, 0.0, -1.0))
+
+
+def test_rate_acceleration_limit_is_validated_against_its_spread():
+    with pytest.raises(ConfigError, match="rate_accel_limit_spread"):
+        SimConfig(randomization=RandomizationConfig(rate_accel_limit_spread=4.0))
+    SimConfig(randomization=RandomizationConfig(rate_accel_limit_spread=1.0))  # the default
+
+
+ONLY_THE_SPREAD = RandomizationConfig(
+    thrust_gain_error=0.0,
+    rate_gain_error=0.0,
+    thrust_gain_noise=0.0,
+    rate_gain_noise=0.0,
+    thrust_delay_jitter=0.0,
+    rate_delay_jitter=0.0,
+    thrust_delay_fluctuation=0.0,
+    rate_delay_fluctuation=0.0,
+    thrust_scale_error=0.0,
+    drag_range=(0.0, 0.0),
+    rate_accel_limit_spread=4.0,
+)
+
+
+def test_limit_spread_is_log_uniform_per_axis_and_scales_with_strength():
+    limited = ActuatorConfig(rate_accel_limit=(0.0, 0.0, 8.0))
+    cfg = SimConfig(
+        actuator=limited, randomization=RandomizationConfig(rate_accel_limit_spread=4.0)
+    )
+    key = jax.random.PRNGKey(3)
+    p = randomization.sample(key, cfg, (20_000,))
+    x = np.log(np.asarray(p.rate_accel_scale)) / math.log(4.0)  # uniform in [−1, 1]
+    assert x.min() >= -1 - 1e-6 and x.max() <= 1 + 1e-6
+    assert x.min() < -0.99 and x.max() > 0.99
+    np.testing.assert_allclose(np.mean(x, 0), 0.0, atol=0.02)
+    assert np.allclose(np.mean(x < 0.0, 0), 0.5, atol=0.02)
+    assert abs(np.corrcoef(x[:, 0], x[:, 2])[0, 1]) < 0.03  # each axis its own draw
+    assert abs(np.corrcoef(x[:, 2], np.asarray(p.rate_gain)[:, 2])[0, 1]) < 0.03
+    lim = np.asarray(randomization.describe(p, cfg)["rate_accel_limit"])
+    assert (
+        np.all(lim[:, :2] == 0.0) and 2.0 - 1e-4 <= lim[:, 2].min() < lim[:, 2].max() <= 32.0 + 1e-3
+    )
+    half = randomization.sample(key, cfg, (20_000,), strength=0.5)
+    np.testing.assert_allclose(
+        np.log(np.asarray(half.rate_accel_scale)), 0.5 * x * math.log(4.0), atol=1e-5
+    )
+    zero = randomization.sample(key, cfg, (100,), strength=0.0)
+    assert np.all(np.asarray(zero.rate_accel_scale) == 1.0)
+    # Every earlier parameter of a key is what it was without the spread.
+    before = randomization.sample(key, SimConfig(actuator=limited), (20_000,))
+    assert np.all(np.asarray(before.rate_accel_scale) == 1.0)
+    for a, b in zip(
+        jax.tree.leaves(before.replace(rate_accel_scale=0)),
+        jax.tree.leaves(p.replace(rate_accel_scale=0)),
+    ):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_each_drone_ramps_at_its_own_episodes_limit():
+    limit = 8.0
+    cfg = SimConfig(
+        actuator=ActuatorConfig(rate_accel_limit=(0.0, 0.0, limit)), randomization=ONLY_THE_SPREAD
+    )
+    s, _, applied = step_response(cfg, 3, strength=1.0, n=6, steps=40)
+    scale = np.asarray(s.params.rate_accel_scale)[:, 2]
+    assert scale.max() / scale.min() > 1.5  # six drones, six limits
+    d = randomization.delay_substeps(cfg.actuator.rate_delay, cfg)
+    start = 5 * cfg.substeps + d
+    # 10 sub-steps in, even the quickest limit (32 rad/s²) is still below the first-order
+    # response (0.51 rad/s of 1): every drone is on its own ramp.
+    ramp = applied[start : start + 10, :, 3]
+    expected = limit * cfg.sub_dt * scale[None, :] * (np.arange(10) + 1)[:, None]
+    np.testing.assert_allclose(ramp, expected, rtol=1e-4)
+    # Roll has no limit to spread: it answers as the unlimited model does.
+    _, _, roll = step_response(cfg, 1, strength=1.0, n=6, steps=40)
+    free = SimConfig(
+        randomization=dataclasses.replace(ONLY_THE_SPREAD, rate_accel_limit_spread=1.0)
+    )
+    _, _, roll_free = step_response(free, 1, strength=1.0, n=6, steps=40)
+    np.testing.assert_array_equal(roll, roll_free)

@@ -237,12 +237,13 @@ def test_a_league_written_before_the_sensing_window_resumes(fsp_run, tmp_path):
     _, path = fsp_run
     old = tmp_path / "old"
     shutil.copytree(path, old)
-    for run_dir in (old, old / "warmup"):  # as the version before those fields wrote them
+    for run_dir in (old, old / "warmup"):  # as the version before every added field wrote them
         ckpt = C.latest(run_dir)
         tree, meta = C.load(ckpt)
         assert "sensed_window" in str(jax.tree_util.tree_structure(tree))
         C.save(run_dir, ckpt.stem, _strip(tree, set(ADDED_STATE)), meta)
-    with pytest.raises(C.CheckpointError, match="sensed_window is missing"):
+    missing = "|".join(ADDED_STATE)
+    with pytest.raises(C.CheckpointError, match=f"({missing}) is missing"):
         C.load(old, like=C.load(path)[0])  # a plain load still names what is missing
     back = LeagueRun.resume(old)
     assert back.done

@@ -69,10 +69,11 @@ class EpisodeStats:
     out_of_bounds: Array
 
 
-ADDED_STATE = ("sensed_window", "sensing_age")
+ADDED_STATE = ("sensed_window", "sensing_age", "rate_accel_scale")
 """EnvState fields newer than some checkpoints: a run written before them resumes with their
-fresh values, which are read only with `env.pose_latency` / `velocity_latency` on, options
-that such a run's config cannot hold."""
+fresh values, which are read only with `env.pose_latency` / `velocity_latency` on (the
+first two) or `env.sim.randomization.rate_accel_limit_spread` above 1 (the last; 1 exactly
+otherwise), options that such a run's config cannot hold."""
 
 
 @struct.dataclass

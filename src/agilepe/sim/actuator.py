@@ -137,6 +137,8 @@ class Window:
     """Sub-step index (0…n−1) at which `after` takes over, int32."""
     gain: Comps
     """Gain applied to the filter output."""
+    limit: tuple[Array | float, ...]
+    """Largest change per sub-step of each filter output; a static 0.0: none."""
 
 
 def begin_step(
@@ -161,7 +163,7 @@ def begin_step(
     if not cfg.actuator.enabled:
         now = split4(command)
         zero = tuple(jnp.zeros(command.shape[:-1], jnp.int32) for _ in range(4))
-        return new, Window(before=now, after=now, switch=zero, gain=gain)
+        return new, Window(before=now, after=now, switch=zero, gain=gain, limit=(0.0,) * 4)
     d_t, d_w = delays(walk, params, cfg)
     q_t, r_t = d_t // n, d_t % n
     q_w, r_w = d_w // n, d_w % n
@@ -172,6 +174,7 @@ def begin_step(
         after=(after_t[..., 0], *split3(after_w)),
         switch=(r_t, r_w, r_w, r_w),
         gain=gain,
+        limit=episode_limits(params, cfg),
     )
 
 
@@ -183,7 +186,7 @@ def substep(window: Window, output: Comps, j: Array | int, cfg: SimConfig) -> tu
         o + _slew(alpha * (jnp.where(j >= s, b, a) - o), limit)
         for o, a, b, s, alpha, limit in zip(
             output, window.before, window.after, window.switch, smoothing_alphas(cfg),
-            slew_limits(cfg),
+            window.limit,
         )
     )  # fmt: skip
     return out, tuple(o * g for o, g in zip(out, window.gain))
@@ -199,9 +202,22 @@ def slew_limits(cfg: SimConfig) -> tuple[float, float, float, float]:
     return (0.0, *(a * cfg.sub_dt for a in limits))  # type: ignore[return-value]
 
 
-def _slew(delta: Array, limit: float) -> Array:
+def episode_limits(params: DroneParams, cfg: SimConfig) -> tuple[Array | float, ...]:
+    """Each channel's slew limit per sub-step for this episode's drones: the configured one,
+    times the episode's factor where the randomization spreads it (static floats otherwise,
+    so a model without the spread compiles as before)."""
+    base = slew_limits(cfg)
+    if not (cfg.randomization.enabled and cfg.randomization.rate_accel_limit_spread > 1.0):
+        return base
+    scale = split3(params.rate_accel_scale)
+    return (base[0], *(b * f if b > 0.0 else b for b, f in zip(base[1:], scale)))
+
+
+def _slew(delta: Array, limit: Array | float) -> Array:
     """`delta` clipped to ±`limit` (a static 0 adds nothing to the program)."""
-    return delta if limit <= 0.0 else jnp.clip(delta, -limit, limit)
+    if isinstance(limit, float) and limit <= 0.0:
+        return delta
+    return jnp.clip(delta, -limit, limit)
 
 
 def split3(x: Array) -> Comps:

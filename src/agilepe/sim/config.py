@@ -88,6 +88,11 @@ class RandomizationConfig(Validated):
     drag_range: tuple[float, float] = bounded((0.0, 0.3), 0.0, 10.0)
     """Range of the linear drag coefficient D (1/s), sampled per world axis; nominal is 0."""
 
+    rate_accel_limit_spread: float = bounded(1.0, 1.0, 100.0)
+    """Per-episode spread of each body rate's torque limit (where `actuator.rate_accel_limit`
+    sets one): the limit × f, f log-uniform in [1/spread, spread], held for the episode, so a
+    policy meets both quick and sluggish axes; 1: the configured limit itself."""
+
     def check(self) -> None:
         """Cross-field rule: the drag range is ordered."""
         if self.drag_range[0] > self.drag_range[1]:
@@ -137,10 +142,17 @@ class SimConfig(Validated):
     """Domain randomization ranges."""
 
     def check(self) -> None:
-        """Cross-field rule: thrust limits are ordered."""
+        """Cross-field rules: thrust limits are ordered; a limit spread has a limit to spread."""
         if self.thrust_min >= self.thrust_max:
             raise ConfigError(
                 f"thrust_min = {self.thrust_min} must be below thrust_max = {self.thrust_max}"
+            )
+        spread = self.randomization.rate_accel_limit_spread
+        if spread > 1.0 and not any(self.actuator.rate_accel_limit):
+            raise ConfigError(
+                f"randomization.rate_accel_limit_spread = {spread:g} spreads the torque limit, "
+                "but actuator.rate_accel_limit is 0 on every axis (no limit): set a limit, "
+                "e.g. [0, 0, 16], or the spread to 1"
             )
 
     @property

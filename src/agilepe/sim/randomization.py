@@ -46,6 +46,8 @@ class DroneParams:
     """Bound of the body-rate delay's walk (…,) in sub-steps, int32."""
     seed: Array
     """Seed (…,) of the drone's in-episode noise stream, uint32."""
+    rate_accel_scale: Array
+    """Factor (…, 3) on each axis's torque limit for the episode (1: the configured limit)."""
 
 
 def delay_substeps(delay_s: float, cfg: SimConfig) -> int:
@@ -84,6 +86,7 @@ def nominal(cfg: SimConfig, shape: tuple[int, ...] = ()) -> DroneParams:
         thrust_walk=zero_i,
         rate_walk=zero_i,
         seed=jnp.zeros(shape, jnp.uint32),
+        rate_accel_scale=jnp.ones((*shape, 3), jnp.float32),
     )
 
 
@@ -110,6 +113,16 @@ def _seed_from(u: Array) -> Array:
     for i in range(u.shape[-1]):
         h = mix32(h ^ (q[..., i] + jnp.uint32((0x9E3779B9 * (i + 1)) & 0xFFFFFFFF)))
     return h
+
+
+def _uniforms_of_seed(seed: Array, k: int) -> Array:
+    """k further uniforms (…, k) in [0, 1) hashed from a drone's seed (…,).
+
+    Parameters added after the first ten draw from here: the PRNG draw, and with it every
+    spawn and earlier parameter of a given key, stays what it was."""
+    salt = jnp.uint32(0x5BD1E995)
+    h = [mix32(mix32(seed ^ (salt * jnp.uint32(i + 1))) + salt) for i in range(k)]
+    return (jnp.stack(h, -1) >> 8).astype(jnp.float32) * jnp.float32(2.0**-24)
 
 
 def sample(
@@ -146,6 +159,12 @@ def sample_from_uniform(u: Array, cfg: SimConfig, strength: Array | float = 1.0)
         return jnp.broadcast_to(bound, shape)
 
     lo, hi = r.drag_range
+    seed = _seed_from(u)
+    if r.rate_accel_limit_spread > 1.0:
+        x = 2.0 * _uniforms_of_seed(seed, 3) - 1.0
+        limit_scale = jnp.exp(s * math.log(r.rate_accel_limit_spread) * x)
+    else:
+        limit_scale = jnp.ones((*shape, 3), jnp.float32)
     return DroneParams(
         thrust_scale=sym(u[..., 0], r.thrust_scale_error),
         drag=s * (lo + (hi - lo) * u[..., 1:4]),
@@ -157,7 +176,8 @@ def sample_from_uniform(u: Array, cfg: SimConfig, strength: Array | float = 1.0)
         rate_noise=jnp.broadcast_to(s * r.rate_gain_noise, shape).astype(jnp.float32),
         thrust_walk=walk(cfg.actuator.thrust_delay, r.thrust_delay_fluctuation),
         rate_walk=walk(cfg.actuator.rate_delay, r.rate_delay_fluctuation),
-        seed=_seed_from(u),
+        seed=seed,
+        rate_accel_scale=limit_scale,
     )
 
 
@@ -174,4 +194,5 @@ def describe(params: DroneParams, cfg: SimConfig) -> dict[str, Array]:
         "rate_noise": params.rate_noise,
         "thrust_delay_walk_s": params.thrust_walk * cfg.sub_dt,
         "rate_delay_walk_s": params.rate_walk * cfg.sub_dt,
+        "rate_accel_limit": params.rate_accel_scale * jnp.asarray(cfg.actuator.rate_accel_limit),
     }
