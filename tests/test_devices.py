@@ -42,7 +42,10 @@ def _env() -> dict:
     env = dict(os.environ)
     src = str(Path(agilepe.__file__).resolve().parents[1])
     env["PYTHONPATH"] = os.pathsep.join([src, env.get("PYTHONPATH", "")])
-    env.pop("XLA_FLAGS", None)
+    # The support script adds its own device count; the suite's optimization level (conftest)
+    # stays, since a level-3 compile of these programs took most of the run.
+    level = [f for f in env.get("XLA_FLAGS", "").split() if "optimization_level" in f]
+    env["XLA_FLAGS"] = " ".join(level)
     return env
 
 
