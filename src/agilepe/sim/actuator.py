@@ -3,7 +3,8 @@
 A command issued at control step k is held for one control step. Each channel sees it after
 its delay d (whole RK4 sub-steps, per drone), then through a first-order filter with time
 constant λ (one per channel, or one for all) whose body-rate outputs may change by at most a
-configured angular acceleration (a torque limit), then times its gain. Commands and delays
+configured angular acceleration (a torque limit, optionally scaled per episode), then times
+its gain. Commands and delays
 change only at control steps, so the delayed command during step k is one of two history
 entries, switching at sub-step d mod n; the window is a short history of control commands,
 not of sub-steps.

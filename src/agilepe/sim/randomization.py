@@ -1,7 +1,8 @@
 """Domain randomization: the physical parameters each simulated drone flies with.
 
 Two time scales. Per episode (drawn at reset): thrust-to-weight scale, drag, a gain bias per
-channel and a delay centre per channel. During the episode (advanced by the actuator every
+channel, a delay centre per channel and, where a spread is configured, a factor on each
+body rate's torque limit. During the episode (advanced by the actuator every
 control step): multiplicative gain noise, drawn afresh each step, and a delay that wanders
 around its centre as a bounded random walk (:mod:`agilepe.sim.actuator` says why a walk).
 The per-episode draw holds the amplitudes of the in-episode parts, already scaled by the
