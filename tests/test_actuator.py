@@ -231,19 +231,22 @@ def test_per_step_gain_noise_has_the_configured_range(strength):
     assert abs(np.corrcoef(factor[..., 1].ravel(), factor[..., 2].ravel())[0, 1]) < 0.03
 
 
+EXACT_GAINS = dict(
+    thrust_gain_error=0.0,
+    rate_gain_error=0.0,
+    thrust_gain_noise=0.0,
+    rate_gain_noise=0.0,
+    thrust_scale_error=0.0,
+)
+"""Randomization fields that, at 0, leave every gain and the thrust scale nominal."""
+
+
 def test_delay_walks_in_range_and_never_reorders_commands():
     """Each command carries its own index, so the applied value says which command the
     window read: the read index never goes back (no command applied twice or out of order),
     and it is exactly the one the recorded delay implies."""
     cfg = SimConfig(
-        actuator=ActuatorConfig(smoothing=0.0),
-        randomization=RandomizationConfig(
-            thrust_gain_error=0.0,
-            rate_gain_error=0.0,
-            thrust_gain_noise=0.0,
-            rate_gain_noise=0.0,
-            thrust_scale_error=0.0,
-        ),
+        actuator=ActuatorConfig(smoothing=0.0), randomization=RandomizationConfig(**EXACT_GAINS)
     )
     r, n = cfg.randomization, cfg.substeps
     k, d = 400, 256
@@ -340,15 +343,11 @@ def test_rate_acceleration_limit_is_validated_against_its_spread():
 
 
 ONLY_THE_SPREAD = RandomizationConfig(
-    thrust_gain_error=0.0,
-    rate_gain_error=0.0,
-    thrust_gain_noise=0.0,
-    rate_gain_noise=0.0,
+    **EXACT_GAINS,
     thrust_delay_jitter=0.0,
     rate_delay_jitter=0.0,
     thrust_delay_fluctuation=0.0,
     rate_delay_fluctuation=0.0,
-    thrust_scale_error=0.0,
     drag_range=(0.0, 0.0),
     rate_accel_limit_spread=4.0,
 )

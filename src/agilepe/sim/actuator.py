@@ -208,7 +208,7 @@ def episode_limits(params: DroneParams, cfg: SimConfig) -> tuple[Array | float, 
     times the episode's factor where the randomization spreads it (static floats otherwise,
     so a model without the spread compiles as before)."""
     base = slew_limits(cfg)
-    if not (cfg.randomization.enabled and cfg.randomization.rate_accel_limit_spread > 1.0):
+    if not cfg.randomization.spreads_limits:
         return base
     scale = split3(params.rate_accel_scale)
     return (base[0], *(b * f if b > 0.0 else b for b, f in zip(base[1:], scale)))

@@ -93,6 +93,11 @@ class RandomizationConfig(Validated):
     sets one): the limit × f, f log-uniform in [1/spread, spread], held for the episode, so a
     policy meets both quick and sluggish axes; 1: the configured limit itself."""
 
+    @property
+    def spreads_limits(self) -> bool:
+        """Whether each episode draws its own factor on the torque limits."""
+        return self.enabled and self.rate_accel_limit_spread > 1.0
+
     def check(self) -> None:
         """Cross-field rule: the drag range is ordered."""
         if self.drag_range[0] > self.drag_range[1]:

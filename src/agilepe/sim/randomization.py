@@ -161,7 +161,7 @@ def sample_from_uniform(u: Array, cfg: SimConfig, strength: Array | float = 1.0)
 
     lo, hi = r.drag_range
     seed = _seed_from(u)
-    if r.rate_accel_limit_spread > 1.0:
+    if r.spreads_limits:
         x = 2.0 * _uniforms_of_seed(seed, 3) - 1.0
         limit_scale = jnp.exp(s * math.log(r.rate_accel_limit_spread) * x)
     else:
