@@ -2,6 +2,7 @@
 
 import json
 
+import jax
 import numpy as np
 import pytest
 
@@ -108,3 +109,17 @@ def test_scripted_policy_interface():
     assert evader.info.role == "evader" and evader.info.agent_index == 1
     with pytest.raises(Exception, match="omniscient"):
         load_policy("scripted:flee:omniscient")
+
+
+def test_a_runtime_script_keeps_its_heading_where_the_policies_leave_it_out():
+    """The runtime has no simulator state to read a script's yaw from, so a script flown with
+    `observe_heading: false` observes its heading itself, and acts."""
+    from agilepe.deploy.scripted import ScriptedRuntimePolicy
+    from agilepe.env import EnvConfig, PursuitEvasion
+
+    evader = ScriptedRuntimePolicy("scripted:flee", EnvConfig(observe_heading=False))
+    assert evader.info.env_config.observe_heading
+    env = PursuitEvasion(evader.info.env_config)
+    obs = np.asarray(env.reset(jax.random.PRNGKey(0))[0])[evader.agent]
+    action, ctbr = evader(obs)
+    assert action.shape == (4,) and np.all(np.isfinite(ctbr))

@@ -117,6 +117,42 @@ def test_the_heading_frame_turns_every_vector_by_the_own_yaw():
     np.testing.assert_allclose(framed.quat, plain.quat * np.sign(plain.quat[0]), atol=1e-5)
 
 
+def test_without_the_heading_the_observation_drops_it_and_scripts_fly_the_same():
+    """`observe_heading: false` leaves out (cos ψ, sin ψ) and nothing else; a limited script
+    given its own sensed heading flies exactly the actions it flies from the full observation,
+    and the option is refused outside the heading frame."""
+    from agilepe.config import ConfigError
+    from agilepe.policies import resolve
+
+    full = PursuitEvasion(EnvConfig(num_obstacles=2))
+    blind = PursuitEvasion(EnvConfig(num_obstacles=2, observe_heading=False))
+    assert "own_heading" not in blind.obs_layout
+    assert blind.obs_dim == full.obs_dim - 2
+    keep = np.ones(full.obs_dim, bool)
+    keep[full.obs_layout["own_heading"]] = False
+    params = full.default_params().replace(randomization=jnp.float32(0.0))
+    keys = jax.random.split(jax.random.PRNGKey(3), 4)
+    _, state = jax.vmap(lambda k: full.reset(k, params))(keys)
+    np.testing.assert_array_equal(
+        np.asarray(jax.vmap(full.observe)(state))[..., keep], jax.vmap(blind.observe)(state)
+    )
+    for name in ("scripted:flee", "scripted:pn"):
+        policy = resolve(name)
+        for env in (full, blind):
+            memory = policy.init(jax.random.PRNGKey(0), env, 4)
+            act = jax.jit(
+                lambda s, m, env=env, policy=policy: policy.act(
+                    None, env, keys[0], jax.vmap(env.observe)(s), s, m
+                )[0]
+            )
+            if env is full:
+                want = act(state, memory)
+            else:
+                np.testing.assert_allclose(act(state, memory), want, atol=1e-6, err_msg=name)
+    with pytest.raises(ConfigError, match="observe_heading = false needs obs_frame = heading"):
+        EnvConfig(obs_frame="world", observe_heading=False)
+
+
 def test_layout_names_the_opponent_attitude_window(env):
     cfg = env.cfg
     lay = env.obs_layout

@@ -55,14 +55,15 @@ def _world(state, g: int):
 
 
 @pytest.mark.parametrize(
-    "teams, obstacles, attitude, frame, history",
+    "teams, obstacles, attitude, frame, history, heading",
     [
-        ((1, 1), 2, "quaternion", "world", "steps"),
-        ((2, 1), 0, "quaternion", "world", "steps"),
-        ((1, 1), 2, "axes", "world", "steps"),
-        ((1, 1), 2, "quaternion", "heading", "steps"),
-        ((2, 1), 0, "axes", "heading", "steps"),
-        ((2, 1), 0, "quaternion", "heading", "sightings"),
+        ((1, 1), 2, "quaternion", "world", "steps", True),
+        ((2, 1), 0, "quaternion", "world", "steps", True),
+        ((1, 1), 2, "axes", "world", "steps", True),
+        ((1, 1), 2, "quaternion", "heading", "steps", True),
+        ((2, 1), 0, "axes", "heading", "steps", True),
+        ((2, 1), 0, "quaternion", "heading", "sightings", True),
+        ((1, 1), 2, "quaternion", "heading", "steps", False),
     ],
     ids=[
         "1v1-obstacles",
@@ -71,10 +72,11 @@ def _world(state, g: int):
         "1v1-heading-frame",
         "2v1-heading-axes",
         "2v1-heading-sightings",
+        "1v1-heading-frame-no-heading",
     ],
 )
 def test_every_element_maps_observations_of_a_flown_episode(
-    teams, obstacles, attitude, frame, history
+    teams, obstacles, attitude, frame, history, heading
 ):
     cfg = EnvConfig(
         num_pursuers=teams[0],
@@ -83,6 +85,7 @@ def test_every_element_maps_observations_of_a_flown_episode(
         own_attitude=attitude,
         obs_frame=frame,
         history_mode=history,
+        observe_heading=heading,
     )
     env = PursuitEvasion(cfg)
     params = env.default_params().replace(randomization=jnp.float32(0.0))
@@ -105,6 +108,8 @@ def test_every_element_maps_observations_of_a_flown_episode(
         for t, a in enumerate(actions):
             want = transform(original[t], gs)
             np.testing.assert_allclose(observe(s), want, atol=2e-4, err_msg=f"g={g}, step {t}")
+            if not heading and g % 2 == 0:  # a turned world looks exactly the same
+                np.testing.assert_allclose(observe(s), original[t], atol=2e-4)
             s = advance(s, S.transform_action(a, gs))[0]
 
 

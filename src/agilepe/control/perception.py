@@ -22,6 +22,7 @@ from flax import struct
 from jax import Array
 
 from agilepe.env.observation import ENTRY, REMEMBERED, half_turn, turn_xy
+from agilepe.env.observation import heading as heading_of
 from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion, take
 from agilepe.sim import quaternion as Q
 
@@ -108,16 +109,30 @@ def safe_box(env: PursuitEvasion, margin: float = 0.8) -> tuple[Array, Array]:
     return jnp.array([-sx / 2 + m, -sy / 2 + m, m]), jnp.array([sx / 2 - m, sy / 2 - m, sz - m])
 
 
-def view_from_observation(env: PursuitEvasion, obs: Array) -> View:
-    """The limited view: one agent's observation row (obs_dim,) parsed by the layout."""
+def own_heading(env: PursuitEvasion, obs: Array, heading: Array | None = None) -> Array | None:
+    """The agent's (cos ψ, sin ψ) (2,): from its observation, else `heading` (the compass a
+    script flies with when `observe_heading` is off); None in the world frame."""
+    if "own_heading" in env.obs_layout:
+        return obs[env.obs_layout["own_heading"]]
+    if env.cfg.obs_frame != "heading":
+        return None
+    if heading is None:
+        raise ValueError("this observation leaves out the heading: pass the agent's own")
+    return heading
+
+
+def view_from_observation(env: PursuitEvasion, obs: Array, heading: Array | None = None) -> View:
+    """The limited view: one agent's observation row (obs_dim,) parsed by the layout, with
+    its own `heading` (2,) where the observation leaves it out (`own_heading`)."""
     lay = env.obs_layout
     cfg = env.cfg
-    world = _to_world(env, obs)
+    head = own_heading(env, obs, heading)
+    world = _to_world(head)
     pos, vel = world(obs[lay["own_pos"]]), world(obs[lay["own_vel"]])
     if "own_quat" in lay:
         quat = obs[lay["own_quat"]]
-        if "own_heading" in lay:  # the tilt quaternion, turned back by the heading
-            quat = Q.multiply(half_turn(obs[lay["own_heading"]]), quat)
+        if head is not None:  # the tilt quaternion, turned back by the heading
+            quat = Q.multiply(half_turn(head), quat)
     else:  # `own_attitude: axes`
         axes = obs[lay["own_attitude"]]
         quat = Q.from_axes(world(axes[:3]), world(axes[3:]))
@@ -144,7 +159,7 @@ def view_from_observation(env: PursuitEvasion, obs: Array) -> View:
         opp_visible=visible,
         opp_known=visible,
         opp_age=jnp.zeros(cfg.max_opponents),
-        obstacles=_obstacles(env, obs),
+        obstacles=_obstacles(env, obs, world),
     )
 
 
@@ -164,24 +179,22 @@ def view_from_state(env: PursuitEvasion, obs: Array, state: EnvState, agent: int
         opp_visible=present,
         opp_known=present,
         opp_age=jnp.zeros(idx.shape[0]),
-        obstacles=_obstacles(env, obs),
+        obstacles=_obstacles(env, obs, _to_world(own_heading(env, obs, heading_of(d.quat[agent])))),
     )
 
 
-def _obstacles(env: PursuitEvasion, obs: Array) -> Array:
+def _obstacles(env: PursuitEvasion, obs: Array, world: Callable[[Array], Array]) -> Array:
     k = env.cfg.observed_obstacles
     if k == 0:
         return jnp.zeros((0, 5))
-    world = _to_world(env, obs)
     return jnp.stack([world(obs[env.obs_layout[f"obstacle{j}"]]) for j in range(k)])
 
 
-def _to_world(env: PursuitEvasion, obs: Array) -> Callable[[Array], Array]:
-    """The map of one observation row's vectors back to world axes (the identity unless the
-    observation is in the heading frame; its (x, y) part is turned by +ψ)."""
-    if "own_heading" not in env.obs_layout:
+def _to_world(head: Array | None) -> Callable[[Array], Array]:
+    """The map of one observation row's vectors back to world axes: the identity in the world
+    frame (`head` None), else their (x, y) part turned by +ψ."""
+    if head is None:
         return lambda v: v
-    head = obs[env.obs_layout["own_heading"]]
     return lambda v: turn_xy(v, head[0], head[1])
 
 

@@ -7,6 +7,7 @@ simulator's state, which a real arena does not have.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 
@@ -39,7 +40,8 @@ class ScriptedRuntimePolicy:
             raise ConfigError(
                 f"{spec}: only cone-limited scripts can fly (omniscient reads the sim)"
             )
-        env_cfg = env_cfg or EnvConfig()
+        # A script reads its yaw from its observation (the runtime has no simulator state).
+        env_cfg = dataclasses.replace(env_cfg or EnvConfig(), observe_heading=True)
         self.env = env = PursuitEvasion(env_cfg)
         s = env_cfg.sim
         self.agent = env.team(self.policy.role).start

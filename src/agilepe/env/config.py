@@ -140,6 +140,10 @@ class EnvConfig(Validated):
     obs_frame: str = choice("heading", "world", "heading")
     """The frame the observation's vectors are in: the agent's heading frame, turned with its
     yaw (`heading`: adds the heading and 8 wall rays), or the world's axes (`world`)."""
+    observe_heading: bool = True
+    """In the heading frame, include the own heading (cos ψ, sin ψ). Without it nothing in the
+    observation tells one side wall from another, so a policy acts alike at each quarter turn
+    of a square arena (limited scripts then read their own yaw from the state)."""
     episode_steps: int = bounded(1250, 1, 1_000_000)
     """Time limit in control steps (1250 × 16 ms = 20 s); reaching it truncates."""
     collision_distance: float = bounded(0.25, 0.01, 5.0)
@@ -177,6 +181,11 @@ class EnvConfig(Validated):
             raise ConfigError(
                 f"num_obstacles = {self.num_obstacles} does not fit: at most {cells} cylinders of radius "
                 f"{self.obstacle_radius[1]} with gap {self.obstacle_gap} in arena {self.arena[:2]}"
+            )
+        if not self.observe_heading and self.obs_frame != "heading":
+            raise ConfigError(
+                f"observe_heading = false needs obs_frame = heading (it is {self.obs_frame!r}): "
+                "only the heading frame observes the heading"
             )
         if self.safety_distance < self.collision_distance:
             raise ConfigError("safety_distance must be >= collision_distance")

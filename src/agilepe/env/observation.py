@@ -28,6 +28,7 @@ axes and the obstacles' offsets are turned by −ψ. That layout adds two parts,
 after the own attitude and walls at the end:
 
   own_heading (2)                                  [cos ψ, sin ψ]: the world heading itself
+                                                   (left out with `observe_heading: false`)
   walls (8)                                        distances (m) to the arena's side walls
                                                    along 8 horizontal rays at k·45° from ahead,
                                                    counter-clockwise
@@ -141,7 +142,7 @@ def layout(cfg: EnvConfig) -> dict[str, slice]:
     parts: list[tuple[str, int]] = [
         ("own_pos", 3),
         ("own_attitude", ATTITUDE) if cfg.own_attitude == "axes" else ("own_quat", 4),
-        *([("own_heading", 2)] if heading_frame else []),
+        *([("own_heading", 2)] if heading_frame and cfg.observe_heading else []),
         ("own_vel", 3),
         ("own_commands", 4 * cfg.command_history),
     ]

@@ -395,7 +395,7 @@ class PursuitEvasion:
         parts = [
             turned(pos),
             own,
-            *([head] if framed else []),
+            *([head] if framed and cfg.observe_heading else []),
             turned(vel),
             commands.reshape(a, -1),
         ]

@@ -9,8 +9,8 @@ On an observation every world-frame vector (own position and velocity; each oppo
 relative position, velocity and body axes; teammates; obstacles) has its (x, y) part
 reflected and turned, and the own attitude quaternion is mapped as the attitude it codes;
 entries masked out (not visible, absent) keep their mask. In the heading frame
-(`obs_frame: heading`) the vectors turn with the drone, so a turn acts on the own heading alone,
-and a reflection mirrors every vector and the order of the wall rays. On an action
+(`obs_frame: heading`) the vectors turn with the drone, so a turn acts on the own heading alone
+(on nothing, with `observe_heading: false`), and a reflection mirrors every vector and the order of the wall rays. On an action
 the thrust and the pitch rate are unchanged, and a reflection flips the roll and yaw rates:
 angular velocity is a pseudovector, so the mirror image of ω_B is −M ω_B with
 M = diag(1, −1, 1). A quarter turn leaves body-frame commands as they are.
@@ -92,8 +92,11 @@ def transform_observation(obs: Array, g: Array, cfg: EnvConfig) -> Array:
     g = jnp.asarray(g)[:, None]
     # In the heading frame a turn of the world turns the heading and nothing else (every
     # vector turns with it); a reflection still mirrors every vector.
-    framed = "own_heading" in lay
-    per_pair = jnp.where(xc == lay["own_heading"].start, g, g % 2) if framed else g
+    framed = cfg.obs_frame == "heading"
+    if "own_heading" in lay:
+        per_pair = jnp.where(xc == lay["own_heading"].start, g, g % 2)
+    else:  # without the heading a turn changes nothing the drone observes
+        per_pair = g % 2 if framed else g
     x, y = obs[:, xc], obs[:, yc]
     tx, ty = _turn(x, y, per_pair)
     valid = jnp.where(flag >= 0, obs[:, np.maximum(flag, 0)] > 0.0, True)  # 0.5: remembered

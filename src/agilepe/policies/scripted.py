@@ -27,6 +27,7 @@ from agilepe.control.perception import (
     view_from_observation,
     view_from_state,
 )
+from agilepe.env.observation import heading as heading_of
 from agilepe.env.pursuit_evasion import EnvState, PursuitEvasion, select_arenas
 from agilepe.env.roles import Role
 from agilepe.policies.base import Policy
@@ -113,13 +114,15 @@ class ScriptedPolicy(Policy):
         b = obs.shape[0]
         keys = jax.random.split(key, b * len(team)).reshape(b, len(team), -1)
         actions, mems = [], []
+        blind = "own_heading" not in env.obs_layout and env.cfg.obs_frame == "heading"
+        compass = lambda s, i: heading_of(env.sensed(s)[2][i]) if blind else None
         for j, i in enumerate(team):
 
             def one(o, s, m, k, i=i):
                 if self.perception == "omniscient":
                     view = view_from_state(env, o[i], s, i)
-                else:
-                    view = view_from_observation(env, o[i])
+                else:  # its own sensed heading, where the observation leaves it out
+                    view = view_from_observation(env, o[i], compass(s, i))
                 view, m = remember(view, m, dt)
                 a, m = fn(ctx, view, m, k, speed)
                 return a, m.replace(timer=m.timer + dt)
