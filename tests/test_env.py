@@ -118,37 +118,32 @@ def test_the_heading_frame_turns_every_vector_by_the_own_yaw():
 
 
 def test_without_the_heading_the_observation_drops_it_and_scripts_fly_the_same():
-    """`observe_heading: false` leaves out (cos ψ, sin ψ) and nothing else; a limited script
-    given its own sensed heading flies exactly the actions it flies from the full observation,
+    """`observe_heading: false` leaves out (cos ψ, sin ψ) and nothing else; limited scripts
+    given their own sensed heading fly exactly the episodes they fly from the full observation,
     and the option is refused outside the heading frame."""
     from agilepe.config import ConfigError
+    from agilepe.eval.match import play
     from agilepe.policies import resolve
 
-    full = PursuitEvasion(EnvConfig(num_obstacles=2))
-    blind = PursuitEvasion(EnvConfig(num_obstacles=2, observe_heading=False))
+    short = dict(num_obstacles=2, episode_steps=120)
+    full = PursuitEvasion(EnvConfig(**short))
+    blind = PursuitEvasion(EnvConfig(**short, observe_heading=False))
     assert "own_heading" not in blind.obs_layout
     assert blind.obs_dim == full.obs_dim - 2
     keep = np.ones(full.obs_dim, bool)
     keep[full.obs_layout["own_heading"]] = False
-    params = full.default_params().replace(randomization=jnp.float32(0.0))
-    keys = jax.random.split(jax.random.PRNGKey(3), 4)
-    _, state = jax.vmap(lambda k: full.reset(k, params))(keys)
+    _, state = jax.vmap(full.reset)(jax.random.split(jax.random.PRNGKey(3), 4))
     np.testing.assert_array_equal(
         np.asarray(jax.vmap(full.observe)(state))[..., keep], jax.vmap(blind.observe)(state)
     )
-    for name in ("scripted:flee", "scripted:pn"):
-        policy = resolve(name)
-        for env in (full, blind):
-            memory = policy.init(jax.random.PRNGKey(0), env, 4)
-            act = jax.jit(
-                lambda s, m, env=env, policy=policy: policy.act(
-                    None, env, keys[0], jax.vmap(env.observe)(s), s, m
-                )[0]
-            )
-            if env is full:
-                want = act(state, memory)
-            else:
-                np.testing.assert_allclose(act(state, memory), want, atol=1e-6, err_msg=name)
+    pn, flee = resolve("scripted:pn"), resolve("scripted:flee")
+    runs = [play(env, pn, flee, jax.random.PRNGKey(5), 6, record=6) for env in (full, blind)]
+    assert np.ptp(runs[0]["in_fov_rate"]) > 0.0  # the episodes differ from each other
+    for name in ("in_fov_rate", "mean_distance"):
+        np.testing.assert_allclose(runs[1][name], runs[0][name], atol=1e-5, err_msg=name)
+    np.testing.assert_allclose(
+        runs[1]["trajectory"]["pos"], runs[0]["trajectory"]["pos"], atol=1e-4
+    )
     with pytest.raises(ConfigError, match="observe_heading = false needs obs_frame = heading"):
         EnvConfig(obs_frame="world", observe_heading=False)
 
