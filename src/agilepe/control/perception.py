@@ -112,7 +112,7 @@ def safe_box(env: PursuitEvasion, margin: float = 0.8) -> tuple[Array, Array]:
 def own_heading(env: PursuitEvasion, obs: Array, heading: Array | None = None) -> Array | None:
     """The agent's (cos ψ, sin ψ) (2,): from its observation, else `heading` (the compass a
     script flies with when `observe_heading` is off); None in the world frame."""
-    if "own_heading" in env.obs_layout:
+    if env.cfg.heading_observed:
         return obs[env.obs_layout["own_heading"]]
     if env.cfg.obs_frame != "heading":
         return None

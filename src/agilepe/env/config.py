@@ -196,6 +196,11 @@ class EnvConfig(Validated):
         return self.num_pursuers + self.num_evaders
 
     @property
+    def heading_observed(self) -> bool:
+        """Whether the observation holds the own heading (the heading frame, unless left out)."""
+        return self.obs_frame == "heading" and self.observe_heading
+
+    @property
     def max_opponents(self) -> int:
         """Opponent slots in each observation (the larger team's size)."""
         return max(self.num_pursuers, self.num_evaders)

@@ -142,7 +142,7 @@ def layout(cfg: EnvConfig) -> dict[str, slice]:
     parts: list[tuple[str, int]] = [
         ("own_pos", 3),
         ("own_attitude", ATTITUDE) if cfg.own_attitude == "axes" else ("own_quat", 4),
-        *([("own_heading", 2)] if heading_frame and cfg.observe_heading else []),
+        *([("own_heading", 2)] if cfg.heading_observed else []),
         ("own_vel", 3),
         ("own_commands", 4 * cfg.command_history),
     ]

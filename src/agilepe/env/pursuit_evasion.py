@@ -395,7 +395,7 @@ class PursuitEvasion:
         parts = [
             turned(pos),
             own,
-            *([head] if framed and cfg.observe_heading else []),
+            *([head] if cfg.heading_observed else []),
             turned(vel),
             commands.reshape(a, -1),
         ]

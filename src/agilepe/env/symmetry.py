@@ -94,7 +94,7 @@ def transform_observation(obs: Array, g: Array, cfg: EnvConfig) -> Array:
     # In the heading frame a turn of the world turns the heading and nothing else (every
     # vector turns with it); a reflection still mirrors every vector.
     framed = cfg.obs_frame == "heading"
-    if "own_heading" in lay:
+    if cfg.heading_observed:
         per_pair = jnp.where(xc == lay["own_heading"].start, g, g % 2)
     else:  # without the heading a turn changes nothing the drone observes
         per_pair = g % 2 if framed else g

@@ -114,21 +114,23 @@ class ScriptedPolicy(Policy):
         b = obs.shape[0]
         keys = jax.random.split(key, b * len(team)).reshape(b, len(team), -1)
         actions, mems = [], []
-        blind = "own_heading" not in env.obs_layout and env.cfg.obs_frame == "heading"
-        compass = lambda s, i: heading_of(env.sensed(s)[2][i]) if blind else None
+        # Where the observation leaves the heading out, a limited script reads its own sensed
+        # heading (B, A, 2), once per arena for the whole team.
+        blind = self.perception == "limited" and not env.cfg.observe_heading
+        heads = heading_of(jax.vmap(env.sensed)(state)[2]) if blind else jnp.zeros((b, 0))
         for j, i in enumerate(team):
 
-            def one(o, s, m, k, i=i):
+            def one(o, s, m, k, h, i=i):
                 if self.perception == "omniscient":
                     view = view_from_state(env, o[i], s, i)
-                else:  # its own sensed heading, where the observation leaves it out
-                    view = view_from_observation(env, o[i], compass(s, i))
+                else:
+                    view = view_from_observation(env, o[i], h[i] if blind else None)
                 view, m = remember(view, m, dt)
                 a, m = fn(ctx, view, m, k, speed)
                 return a, m.replace(timer=m.timer + dt)
 
             mem_j = jax.tree.map(lambda x, j=j: x[:, j], memory)
-            a, m = jax.vmap(one)(obs, state, mem_j, keys[:, j])
+            a, m = jax.vmap(one)(obs, state, mem_j, keys[:, j], heads)
             actions.append(a)
             mems.append(m)
         stack = lambda *xs: jnp.stack(xs, axis=1)
