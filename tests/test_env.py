@@ -117,6 +117,30 @@ def test_the_heading_frame_turns_every_vector_by_the_own_yaw():
     np.testing.assert_allclose(framed.quat, plain.quat * np.sign(plain.quat[0]), atol=1e-5)
 
 
+def test_wall_nearness_observes_the_same_rays_as_exp_of_minus_distance():
+    """With `wall_nearness` s the wall part holds exp(−d / s) of the hand-made case's rays
+    (3 m ahead, 2 m right), the rest of the observation is unchanged, and the option is
+    refused where there are no wall rays."""
+    from agilepe.config import ConfigError
+
+    base, near = EnvConfig(num_obstacles=0), EnvConfig(num_obstacles=0, wall_nearness=0.75)
+    e, n = PursuitEvasion(base), PursuitEvasion(near)
+    _, state = e.reset(jax.random.PRNGKey(0))
+    pos = [[1.0, 0.0, 1.5], [1.0, 2.0, 1.5]]
+    state = place(e, state, pos, yaw=[math.pi / 2, -math.pi / 2], vel=[[0, 1, 0], [0, 0, 0]])
+    state = e.advance(state, hover(e))[0]
+    plain, coded = np.asarray(e.observe(state)), np.asarray(n.observe(state))
+    walls = e.obs_layout["walls"]
+    assert n.obs_layout == e.obs_layout
+    np.testing.assert_allclose(coded[0, walls][[0, 6]], np.exp(-np.array([3.0, 2.0]) / 0.75), atol=3e-3)
+    np.testing.assert_allclose(coded[:, walls], np.exp(-plain[:, walls] / 0.75), rtol=1e-5)
+    rest = np.ones(plain.shape[1], bool)
+    rest[walls] = False
+    np.testing.assert_array_equal(coded[:, rest], plain[:, rest])
+    with pytest.raises(ConfigError, match="wall_nearness = 0.5 needs obs_frame = heading"):
+        EnvConfig(obs_frame="world", wall_nearness=0.5)
+
+
 def test_without_the_heading_the_observation_drops_it_and_scripts_fly_the_same():
     """`observe_heading: false` leaves out (cos ψ, sin ψ) and nothing else; limited scripts
     given their own sensed heading fly exactly the episodes they fly from the full observation,

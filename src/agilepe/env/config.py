@@ -144,6 +144,10 @@ class EnvConfig(Validated):
     """In the heading frame, include the own heading (cos ψ, sin ψ). Without it nothing in the
     observation tells one side wall from another, so a policy acts alike at each quarter turn
     of a square arena (limited scripts then read their own yaw from the state)."""
+    wall_nearness: float = bounded(0.0, 0.0, 10.0)
+    """How the heading frame's wall rays are observed: 0 as distances d (m), > 0 as the
+    nearness exp(−d / wall_nearness), which is near 0 away from the walls and so stands out,
+    after the input normalization, close to one."""
     episode_steps: int = bounded(1250, 1, 1_000_000)
     """Time limit in control steps (1250 × 16 ms = 20 s); reaching it truncates."""
     collision_distance: float = bounded(0.25, 0.01, 5.0)
@@ -181,6 +185,11 @@ class EnvConfig(Validated):
             raise ConfigError(
                 f"num_obstacles = {self.num_obstacles} does not fit: at most {cells} cylinders of radius "
                 f"{self.obstacle_radius[1]} with gap {self.obstacle_gap} in arena {self.arena[:2]}"
+            )
+        if self.wall_nearness > 0 and self.obs_frame != "heading":
+            raise ConfigError(
+                f"wall_nearness = {self.wall_nearness} needs obs_frame = heading (it is "
+                f"{self.obs_frame!r}): only the heading frame observes the walls"
             )
         if not self.observe_heading and self.obs_frame != "heading":
             raise ConfigError(

@@ -31,7 +31,8 @@ after the own attitude and walls at the end:
                                                    (left out with `observe_heading: false`)
   walls (8)                                        distances (m) to the arena's side walls
                                                    along 8 horizontal rays at k·45° from ahead,
-                                                   counter-clockwise
+                                                   counter-clockwise (`wall_nearness`
+                                                   > 0: exp(−d / wall_nearness) instead)
 
 The own attitude is then the tilt alone (the heading-frame axes, or the yaw-free quaternion with
 w ≥ 0). The commands are body-frame, so in this frame a quarter turn of the world changes only
@@ -134,6 +135,13 @@ def wall_rays(pos: Array, head: Array, arena: tuple[float, float, float]) -> Arr
 
     t = jnp.minimum(along(ux, pos[..., :1], arena[0] / 2), along(uy, pos[..., 1:2], arena[1] / 2))
     return jnp.clip(t, 0.0, far)
+
+
+def wall_code(rays: Array, nearness: float) -> Array:
+    """The wall rays as observed: distances (m) at `nearness` 0, else exp(−d / nearness)."""
+    if nearness <= 0:
+        return rays
+    return jnp.exp(-rays / nearness)
 
 
 def layout(cfg: EnvConfig) -> dict[str, slice]:

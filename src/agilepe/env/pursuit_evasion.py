@@ -429,7 +429,8 @@ class PursuitEvasion:
                 rows = observation.turn_xy(rows, c[:, None], s[:, None])
             parts.append(rows.reshape(a, -1))
         if framed:
-            parts.append(observation.wall_rays(pos, head, cfg.arena))
+            rays = observation.wall_rays(pos, head, cfg.arena)
+            parts.append(observation.wall_code(rays, cfg.wall_nearness))
         return jnp.concatenate(parts, axis=-1)
 
     def _nearest_obstacles(self, pos: Array, cyl: Array) -> Array:
