@@ -132,7 +132,9 @@ def test_wall_nearness_observes_the_same_rays_as_exp_of_minus_distance():
     plain, coded = np.asarray(e.observe(state)), np.asarray(n.observe(state))
     walls = e.obs_layout["walls"]
     assert n.obs_layout == e.obs_layout
-    np.testing.assert_allclose(coded[0, walls][[0, 6]], np.exp(-np.array([3.0, 2.0]) / 0.75), atol=3e-3)
+    np.testing.assert_allclose(
+        coded[0, walls][[0, 6]], np.exp(-np.array([3.0, 2.0]) / 0.75), atol=3e-3
+    )
     np.testing.assert_allclose(coded[:, walls], np.exp(-plain[:, walls] / 0.75), rtol=1e-5)
     rest = np.ones(plain.shape[1], bool)
     rest[walls] = False
