@@ -24,11 +24,12 @@ def test_schedule_progress_zero_half_and_clamped():
 
 
 def test_values_at_ends_and_midpoint():
-    cfg = CurriculumConfig(anneal_frames=100, spawn_speed_end=2.0)
+    cfg = CurriculumConfig(anneal_frames=100, spawn_speed_end=2.0, pinned_share=0.2)
     cur = Curriculum(cfg, nominal_fov_deg=45.0)
     v = cur.values()
     assert tuple(v) == VALUE_KEYS
     assert v["spawn_speed"] == 0.0
+    assert v["pinned_share"] == pytest.approx(0.2)  # the same at every progress
     assert v["obs_half_angle"] == pytest.approx(math.pi)
     assert v["randomization"] == pytest.approx(0.0)
     assert v["opponent_speed"] == pytest.approx(0.5)
@@ -47,6 +48,7 @@ def test_values_at_ends_and_midpoint():
     assert v["opponent_speed"] == pytest.approx(1.0)
     assert v["spawn_scale"] == pytest.approx(1.0)
     assert v["spawn_speed"] == pytest.approx(2.0)
+    assert v["pinned_share"] == pytest.approx(0.2)
 
 
 def test_disabled_gives_end_values():
@@ -238,3 +240,22 @@ def test_plateau_state_round_trip():
 def test_plateau_bad_arguments(kw, needle):
     with pytest.raises(ConfigError, match=needle):
         Plateau(**kw)
+
+
+def test_the_pinned_share_reaches_every_arena():
+    """A curriculum's `pinned_share` travels through the iteration values into each arena's
+    runtime params, where new episodes read it (0 when the values leave it out)."""
+    import jax
+    import numpy as np
+
+    from agilepe.env import EnvConfig, PursuitEvasion, batch_reset
+    from agilepe.rl.learner import IterationValues, apply_values
+
+    env = PursuitEvasion(EnvConfig())
+    _, state = batch_reset(env, jax.random.PRNGKey(0), 4)
+    cur = Curriculum(CurriculumConfig(pinned_share=0.25), nominal_fov_deg=45.0)
+    state = apply_values(state, IterationValues.create(cur.values(), 0.05), 4)
+    np.testing.assert_allclose(state.params.pinned_share, 0.25)
+    older = {k: v for k, v in cur.values().items() if k != "pinned_share"}
+    state = apply_values(state, IterationValues.create(older, 0.05), 4)
+    np.testing.assert_allclose(state.params.pinned_share, 0.0)

@@ -562,6 +562,49 @@ def test_spawn_speed_is_a_runtime_value_with_uniform_directions():
     np.testing.assert_allclose(obs[:, :, sl], np.asarray(moving.drones.vel)[:4], atol=1e-6)
 
 
+def test_pinned_starts_put_the_pursuer_at_a_wall_with_the_evader_close_in_view():
+    """pinned_share 1 starts every pursuer 0.25–0.6 m from a side wall, facing in, drifting
+    out at up to 0.5 m/s, with the evader 0.5–1.25 m off, in its cone, inside the arena and
+    closing at up to 1.5 m/s; 0 gives exactly the default starts; 0.3 pins about 30 % of
+    episodes and leaves the others as they were; and the share is a runtime value."""
+    env = PursuitEvasion(EnvConfig())
+    reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
+    keys = jax.random.split(jax.random.PRNGKey(7), 2048)
+    share = lambda x: env.default_params().replace(pinned_share=jnp.float32(x))
+    _, plain = reset(keys, env.default_params())
+    _, none = reset(keys, share(0.0))
+    _, pinned = reset(keys, share(1.0))
+    _, some = reset(keys, share(0.3))
+    assert reset._cache_size() == 1
+    for leaf_a, leaf_b in zip(jax.tree.leaves(plain.drones), jax.tree.leaves(none.drones)):
+        np.testing.assert_array_equal(leaf_a, leaf_b)
+    pos, vel = np.asarray(pinned.drones.pos), np.asarray(pinned.drones.vel)
+    half = np.array(env.cfg.arena[:2]) / 2
+    wall_gap = np.min(half - np.abs(pos[:, 0, :2]), axis=1)
+    assert wall_gap.min() >= 0.25 - 1e-5 and wall_gap.max() <= 0.6 + 1e-5
+    sep = np.linalg.norm(pos[:, 1] - pos[:, 0], axis=1)
+    assert sep.min() >= 0.5 and sep.max() <= 1.25
+    assert np.all(np.min(half - np.abs(pos[:, 1, :2]), axis=1) >= 0.25 - 1e-5)
+    seen = np.asarray(
+        jax.vmap(
+            lambda s: env.sight(s.drones.pos, s.drones.quat, s.obstacles, env.nominal_half_angle)[2]
+        )(pinned)
+    )
+    assert seen[:, 0, 0].all()
+    nearest = np.argmin(half - np.abs(pos[:, 0, :2]), axis=1)
+    out = np.sign(pos[np.arange(len(pos)), 0, nearest])
+    toward = vel[np.arange(len(pos)), 0, nearest] * out
+    assert toward.min() >= -1e-6 and np.linalg.norm(vel[:, 0], axis=1).max() <= 0.5 + 1e-5
+    closing = np.sum(vel[:, 1] * (pos[:, 0] - pos[:, 1]), axis=1) / sep
+    assert closing.min() >= -1e-5 and np.linalg.norm(vel[:, 1], axis=1).max() <= 1.5 + 1e-5
+    moved = np.any(np.asarray(some.drones.pos) != np.asarray(plain.drones.pos), axis=(1, 2))
+    assert moved.mean() == pytest.approx(0.3, abs=0.04)
+    kept = ~moved
+    np.testing.assert_array_equal(
+        np.asarray(some.drones.quat)[kept], np.asarray(plain.drones.quat)[kept]
+    )
+
+
 def test_speed_cost_is_capped_and_crashing_never_pays():
     """A diverging drone pays w·cap per step; one horizon of the worst core costs no more
     than the terminal penalty, so a watched evader gains nothing by leaving the arena."""

@@ -175,3 +175,44 @@ def spawn_positions(u: Array, cfg: EnvConfig, cylinders: Array, scale: Array = 1
         # If no proposal fits, the last one, clamped into the box (never outside the arena).
         placed.append(jnp.clip(_first_valid(cand, ok), box_lo, box_hi))
     return jnp.stack(placed)
+
+
+PINNED_UNIFORMS = 10
+"""Uniform numbers one pinned start takes (:func:`pinned_start`)."""
+
+
+def pinned_start(u: Array, cfg: EnvConfig, cylinders: Array) -> tuple[Array, Array, Array, Array]:
+    """A start with pursuer 0 pinned at a side wall by evader 0: (positions (2, 3), pursuer
+    yaw, velocities (2, 3), clear) from `u` (PINNED_UNIFORMS,) uniform numbers in [0, 1).
+
+    The pursuer is 0.25–0.6 m from a random side wall, facing into the arena within ±45°,
+    drifting at up to 0.5 m/s toward the wall; the evader is 0.7–1.2 m ahead of it within
+    ±30° of its heading (so in its cone; kept 0.25 m inside the arena near a corner), at its
+    height ± 0.3 m, closing at up to 1.5 m/s. The
+    league's evaders stay close to the pursuer but never near a wall, so this is a state
+    training otherwise never reaches. `clear` is false where it would touch an obstacle.
+    """
+    lo, hi = lower_upper(cfg)
+    face = jnp.minimum((u[0] * 4).astype(jnp.int32), 3)  # x−, y−, x+, y+
+    axis = face % 2
+    sign = jnp.where(face < 2, -1.0, 1.0)
+    outward = jnp.zeros(3).at[axis].set(sign)
+    along = jnp.zeros(3).at[1 - axis].set(1.0)
+    half_along = jnp.where(axis == 0, hi[1], hi[0]) - cfg.spawn_margin
+    half_across = jnp.where(axis == 0, hi[0], hi[1])
+    gap = 0.25 + 0.35 * u[1]
+    z = cfg.spawn_height[0] + u[2] * (cfg.spawn_height[1] - cfg.spawn_height[0])
+    p = outward * (half_across - gap) + along * (half_along * (2 * u[3] - 1))
+    p = p.at[2].set(z)
+    inward = jnp.arctan2(-outward[1], -outward[0])
+    yaw = inward + jnp.radians(45.0) * (2 * u[4] - 1)
+    bearing = yaw + jnp.radians(30.0) * (2 * u[5] - 1)
+    dist = 0.7 + 0.5 * u[6]
+    e = p + dist * jnp.array([jnp.cos(bearing), jnp.sin(bearing), 0.0])
+    e = e.at[2].add(0.3 * (2 * u[7] - 1))
+    e = jnp.clip(e, lo + 0.25, hi - 0.25)  # near a corner the bearing can point at a side wall
+    v_p = outward * 0.5 * u[8]
+    v_e = (p - e) / jnp.maximum(jnp.linalg.norm(p - e), 1e-6) * 1.5 * u[9]
+    pos = jnp.stack([p, e])
+    clear = jnp.all(clear_of_obstacles(pos, cylinders, cfg.obstacle_gap + cfg.drone_radius))
+    return pos, yaw, jnp.stack([v_p, v_e]), clear

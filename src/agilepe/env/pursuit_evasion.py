@@ -52,6 +52,9 @@ class EnvParams:
     spawn_speed: Array = 0.0
     """Largest initial speed (m/s) of new episodes' drones: each starts with a velocity of
     uniform direction and magnitude in [0, spawn_speed]; 0 (evaluation) starts at rest."""
+    pinned_share: Array = 0.0
+    """Share of new episodes that start with pursuer 0 pinned at a wall by evader 0
+    (`arena.pinned_start`); 0 (evaluation) never does."""
 
 
 @struct.dataclass
@@ -163,6 +166,7 @@ class PursuitEvasion:
             reward=RewardWeights.from_config(self.cfg),
             spawn_scale=jnp.float32(1.0),
             spawn_speed=jnp.float32(0.0),
+            pinned_share=jnp.float32(0.0),
         )
 
     @staticmethod
@@ -195,6 +199,7 @@ class PursuitEvasion:
         yaw = jnp.pi * (2.0 * u_yaw - 1.0)
         zeros = jnp.zeros_like(yaw)
         vel = initial_velocity(jax.random.fold_in(key, 1), a, params.spawn_speed)
+        pos, yaw, vel = self._pin(jax.random.fold_in(key, 2), params, obstacles, pos, yaw, vel)
         drones = sim.reset(key, cfg.sim, pos, Q.from_euler(zeros, zeros, yaw), vel, params=dyn)
         o, m = cfg.max_opponents, self.num_evaders
         state = EnvState(
@@ -225,6 +230,18 @@ class PursuitEvasion:
         # A fresh window holds the initial state alone, so what it shows is the present.
         seen = (drones.pos, drones.vel, drones.quat)
         return self._perceive(state, self._opponent_geometry(state)[1], seen)
+
+    def _pin(self, key: Array, params: EnvParams, obstacles: Array, pos, yaw, vel):
+        """Pursuer 0 and evader 0 moved to a pinned start in a `pinned_share` of episodes
+        (its own draw, so the other initial conditions stay the same)."""
+        u = jax.random.uniform(key, (arena.PINNED_UNIFORMS + 1,))
+        two, yaw_p, v2, clear = arena.pinned_start(u[1:], self.cfg, obstacles)
+        pin = (u[0] < params.pinned_share) & clear
+        e = self.num_pursuers
+        pos = jnp.where(pin, pos.at[0].set(two[0]).at[e].set(two[1]), pos)
+        yaw = jnp.where(pin, yaw.at[0].set(yaw_p), yaw)
+        vel = jnp.where(pin, vel.at[0].set(v2[0]).at[e].set(v2[1]), vel)
+        return pos, yaw, vel
 
     # ----- geometry and perception -------------------------------------------------------
 

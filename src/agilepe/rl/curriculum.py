@@ -21,7 +21,14 @@ from typing import Any
 
 from agilepe.config import ConfigError, Validated, bounded, choice
 
-VALUE_KEYS = ("obs_half_angle", "randomization", "opponent_speed", "spawn_scale", "spawn_speed")
+VALUE_KEYS = (
+    "obs_half_angle",
+    "randomization",
+    "opponent_speed",
+    "spawn_scale",
+    "spawn_speed",
+    "pinned_share",
+)
 """Keys of :meth:`Curriculum.values`, in order."""
 
 
@@ -60,6 +67,9 @@ class CurriculumConfig(Validated):
     spawn_speed_end: float = bounded(0.0, 0.0, 20.0)
     """Largest initial speed (m/s) at progress 1 (and in league rounds): episodes that start
     in motion, toward walls too, teach braking from speeds the game itself rarely reaches."""
+    pinned_share: float = bounded(0.0, 0.0, 1.0)
+    """Share of training episodes (at every progress, league rounds too) that start with the
+    pursuer pinned at a wall by a close evader (`env.arena.pinned_start`); 0: none."""
 
 
 def _lerp(a: float, b: float, t: float) -> float:
@@ -139,6 +149,7 @@ class Curriculum:
             "opponent_speed": _lerp(cfg.opponent_speed_start, cfg.opponent_speed_end, p),
             "spawn_scale": _lerp(cfg.spawn_separation_start, cfg.spawn_separation_end, p),
             "spawn_speed": _lerp(cfg.spawn_speed_start, cfg.spawn_speed_end, p),
+            "pinned_share": cfg.pinned_share,
         }
 
     def state_dict(self) -> dict[str, Any]:

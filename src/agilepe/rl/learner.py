@@ -50,6 +50,8 @@ class IterationValues:
     """Scale on the env's spawn separation range for new episodes."""
     spawn_speed: Array = 0.0
     """Largest initial speed (m/s) of new episodes' drones."""
+    pinned_share: Array = 0.0
+    """Share of new episodes that start with the pursuer pinned at a wall."""
 
     @classmethod
     def create(cls, values: Mapping[str, float], smooth_weight: float) -> IterationValues:
@@ -62,6 +64,7 @@ class IterationValues:
             smooth_weight=f32(smooth_weight),
             spawn_scale=f32(values["spawn_scale"]),
             spawn_speed=f32(values.get("spawn_speed", 0.0)),
+            pinned_share=f32(values.get("pinned_share", 0.0)),
         )
 
 
@@ -77,6 +80,7 @@ def apply_values(state: EnvState, values: IterationValues, num_envs: int) -> Env
         reward=jax.tree.map(full, w),
         spawn_scale=full(values.spawn_scale),
         spawn_speed=full(values.spawn_speed),
+        pinned_share=full(values.pinned_share),
     )
     return state.replace(params=params)
 
