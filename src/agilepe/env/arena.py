@@ -188,9 +188,9 @@ def pinned_start(u: Array, cfg: EnvConfig, cylinders: Array) -> tuple[Array, Arr
     The pursuer is 0.25–0.6 m from a random side wall, facing into the arena within ±45°,
     drifting at up to 0.5 m/s toward the wall; the evader is 0.7–1.2 m ahead of it within
     ±30° of its heading (so in its cone; kept 0.25 m inside the arena near a corner), at its
-    height ± 0.3 m, closing at up to 1.5 m/s. The
-    league's evaders stay close to the pursuer but never near a wall, so this is a state
-    training otherwise never reaches. `clear` is false where it would touch an obstacle.
+    height ± 0.3 m, closing at up to 1.5 m/s: a state the game itself seldom reaches (an
+    evader close to the pursuer while it is at a wall). `clear` is false where it would touch
+    an obstacle.
     """
     lo, hi = lower_upper(cfg)
     face = jnp.minimum((u[0] * 4).astype(jnp.int32), 3)  # x−, y−, x+, y+
