@@ -198,8 +198,13 @@ class PursuitEvasion:
         dyn = randomization.sample_from_uniform(u_dyn.reshape(a, -1), cfg.sim, params.randomization)
         yaw = jnp.pi * (2.0 * u_yaw - 1.0)
         zeros = jnp.zeros_like(yaw)
-        vel = initial_velocity(jax.random.fold_in(key, 1), a, params.spawn_speed)
-        pos, yaw, vel = self._pin(jax.random.fold_in(key, 2), params, obstacles, pos, yaw, vel)
+        # The starts' motion (and pinning) take one draw of their own, so the other initial
+        # conditions stay the same whatever their values.
+        u_move = jax.random.uniform(
+            jax.random.fold_in(key, 1), (a * 3 + arena.PINNED_UNIFORMS + 1,)
+        )
+        vel = initial_velocity(u_move[: a * 3].reshape(a, 3), params.spawn_speed)
+        pos, yaw, vel = self._pin(u_move[a * 3 :], params, obstacles, pos, yaw, vel)
         drones = sim.reset(key, cfg.sim, pos, Q.from_euler(zeros, zeros, yaw), vel, params=dyn)
         o, m = cfg.max_opponents, self.num_evaders
         state = EnvState(
@@ -231,10 +236,9 @@ class PursuitEvasion:
         seen = (drones.pos, drones.vel, drones.quat)
         return self._perceive(state, self._opponent_geometry(state)[1], seen)
 
-    def _pin(self, key: Array, params: EnvParams, obstacles: Array, pos, yaw, vel):
-        """Pursuer 0 and evader 0 moved to a pinned start in a `pinned_share` of episodes
-        (its own draw, so the other initial conditions stay the same)."""
-        u = jax.random.uniform(key, (arena.PINNED_UNIFORMS + 1,))
+    def _pin(self, u: Array, params: EnvParams, obstacles: Array, pos, yaw, vel):
+        """Pursuer 0 and evader 0 moved to a pinned start in a `pinned_share` of episodes,
+        from `u` (PINNED_UNIFORMS + 1,) uniform numbers."""
         two, yaw_p, v2, clear = arena.pinned_start(u[1:], self.cfg, obstacles)
         pin = (u[0] < params.pinned_share) & clear
         e = self.num_pursuers
@@ -609,13 +613,9 @@ class PursuitEvasion:
         return jax.random.uniform(key, (self.num_agents, 4), minval=-1.0, maxval=1.0)
 
 
-def initial_velocity(key: Array, agents: int, top_speed: Array) -> Array:
-    """Velocities (agents, 3) of uniform direction on the sphere and speed in [0, top_speed].
-
-    Its own draw (a key folded off the reset's), so the other initial conditions stay the
-    same whatever the speed.
-    """
-    u = jax.random.uniform(key, (agents, 3))
+def initial_velocity(u: Array, top_speed: Array) -> Array:
+    """Velocities (agents, 3) of uniform direction on the sphere and speed in [0, top_speed],
+    from uniform numbers `u` (agents, 3) in [0, 1)."""
     cos_t, phi = 2.0 * u[:, 0] - 1.0, 2.0 * jnp.pi * u[:, 1]
     sin_t = jnp.sqrt(jnp.maximum(1.0 - cos_t * cos_t, 0.0))
     unit = jnp.stack([sin_t * jnp.cos(phi), sin_t * jnp.sin(phi), cos_t], axis=-1)
