@@ -193,23 +193,25 @@ def pinned_start(u: Array, cfg: EnvConfig, cylinders: Array) -> tuple[Array, Arr
     an obstacle.
     """
     lo, hi = lower_upper(cfg)
-    face = jnp.minimum((u[0] * 4).astype(jnp.int32), 3)  # x−, y−, x+, y+
-    axis = face % 2
+    # Arithmetic rather than indexed updates: the auto-reset builds a start every step, and
+    # scatters at a traced index are slow passes of their own on a CPU.
+    face = jnp.minimum(jnp.floor(u[0] * 4), 3.0)  # x−, y−, x+, y+
+    on_x = jnp.where((face == 0) | (face == 2), 1.0, 0.0)
     sign = jnp.where(face < 2, -1.0, 1.0)
-    outward = jnp.zeros(3).at[axis].set(sign)
-    along = jnp.zeros(3).at[1 - axis].set(1.0)
-    half_along = jnp.where(axis == 0, hi[1], hi[0]) - cfg.spawn_margin
-    half_across = jnp.where(axis == 0, hi[0], hi[1])
+    outward = sign * jnp.stack([on_x, 1.0 - on_x, 0.0])
+    along = jnp.stack([1.0 - on_x, on_x, 0.0])
+    half_along = on_x * hi[1] + (1.0 - on_x) * hi[0] - cfg.spawn_margin
+    half_across = on_x * hi[0] + (1.0 - on_x) * hi[1]
     gap = 0.25 + 0.35 * u[1]
     z = cfg.spawn_height[0] + u[2] * (cfg.spawn_height[1] - cfg.spawn_height[0])
-    p = outward * (half_across - gap) + along * (half_along * (2 * u[3] - 1))
-    p = p.at[2].set(z)
+    up = jnp.array([0.0, 0.0, 1.0])
+    p = outward * (half_across - gap) + along * (half_along * (2 * u[3] - 1)) + up * z
     inward = jnp.arctan2(-outward[1], -outward[0])
     yaw = inward + jnp.radians(45.0) * (2 * u[4] - 1)
     bearing = yaw + jnp.radians(30.0) * (2 * u[5] - 1)
     dist = 0.7 + 0.5 * u[6]
-    e = p + dist * jnp.array([jnp.cos(bearing), jnp.sin(bearing), 0.0])
-    e = e.at[2].add(0.3 * (2 * u[7] - 1))
+    e = p + dist * jnp.stack([jnp.cos(bearing), jnp.sin(bearing), 0.0])
+    e = e + up * 0.3 * (2 * u[7] - 1)
     e = jnp.clip(e, lo + 0.25, hi - 0.25)  # near a corner the bearing can point at a side wall
     v_p = outward * 0.5 * u[8]
     v_e = (p - e) / jnp.maximum(jnp.linalg.norm(p - e), 1e-6) * 1.5 * u[9]
