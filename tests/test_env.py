@@ -605,6 +605,22 @@ def test_pinned_starts_put_the_pursuer_at_a_wall_with_the_evader_close_in_view()
     )
 
 
+def test_pinned_starts_in_a_larger_team_keep_clear_of_the_other_drones():
+    """2 vs 1 at pinned_share 1: pursuer 0 and the evader are pinned unless that would bring
+    them within the safety distance of pursuer 1, which stays where it spawned."""
+    env = PursuitEvasion(EnvConfig(num_pursuers=2))
+    reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
+    keys = jax.random.split(jax.random.PRNGKey(3), 1024)
+    _, plain = reset(keys, env.default_params())
+    _, pinned = reset(keys, env.default_params().replace(pinned_share=jnp.float32(1.0)))
+    pos, before = np.asarray(pinned.drones.pos), np.asarray(plain.drones.pos)
+    np.testing.assert_array_equal(pos[:, 1], before[:, 1])
+    moved = np.any(pos[:, [0, 2]] != before[:, [0, 2]], axis=(1, 2))
+    assert moved.mean() > 0.8
+    gaps = np.linalg.norm(pos[moved][:, [0, 2]] - pos[moved][:, 1:2], axis=-1)
+    assert gaps.min() >= env.cfg.safety_distance
+
+
 def test_speed_cost_is_capped_and_crashing_never_pays():
     """A diverging drone pays w·cap per step; one horizon of the worst core costs no more
     than the terminal penalty, so a watched evader gains nothing by leaving the arena."""

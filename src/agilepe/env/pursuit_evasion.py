@@ -240,8 +240,12 @@ class PursuitEvasion:
         """Pursuer 0 and evader 0 moved to a pinned start in a `pinned_share` of episodes,
         from `u` (PINNED_UNIFORMS + 1,) uniform numbers."""
         two, yaw_p, v2, clear = arena.pinned_start(u[1:], self.cfg, obstacles)
-        pin = (u[0] < params.pinned_share) & clear
         e = self.num_pursuers
+        others = np.flatnonzero(~np.isin(np.arange(self.num_agents), [0, e]))
+        if others.size:  # N vs M: the pinned pair keeps the safety distance from the rest
+            gaps = jnp.linalg.norm(two[:, None] - pos[others][None], axis=-1)
+            clear = clear & jnp.all(gaps >= self.cfg.safety_distance)
+        pin = (u[0] < params.pinned_share) & clear
         pos = jnp.where(pin, pos.at[0].set(two[0]).at[e].set(two[1]), pos)
         yaw = jnp.where(pin, yaw.at[0].set(yaw_p), yaw)
         vel = jnp.where(pin, vel.at[0].set(v2[0]).at[e].set(v2[1]), vel)
