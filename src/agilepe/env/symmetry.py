@@ -11,10 +11,10 @@ reflected and turned, and the own attitude quaternion is mapped as the attitude 
 entries masked out (not visible, absent) keep their mask. In the heading frame
 (`obs_frame: heading`) the vectors turn with the drone, so a turn acts on the own heading alone
 (on nothing, with `observe_heading: false`), and a reflection mirrors every vector and the
-order of the wall rays. On an action
-the thrust and the pitch rate are unchanged, and a reflection flips the roll and yaw rates:
-angular velocity is a pseudovector, so the mirror image of ω_B is −M ω_B with
-M = diag(1, −1, 1). A quarter turn leaves body-frame commands as they are.
+order of the wall rays. On an action the thrust and the pitch rate are unchanged, and a
+reflection flips the roll and yaw rates: angular velocity is a pseudovector, so the mirror
+image of ω_B is −M ω_B with M = diag(1, −1, 1). A quarter turn leaves body-frame commands as
+they are.
 """
 
 from __future__ import annotations
