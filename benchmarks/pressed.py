@@ -36,16 +36,16 @@ def counts(env, pursuer, p_params, evader, e_params, episodes, seed, near, wall)
 
     @jax.jit
     def run(key):
-        k_reset, k_e, k_run = jax.random.split(key, 3)
+        k_reset, k_p, k_e, k_run = jax.random.split(key, 4)
         resets = jax.random.split(k_reset, episodes)
         obs, state = jax.vmap(lambda k: env.reset(k, params))(resets)
-        mem = evader.init(k_e, env, episodes)
+        mem = (pursuer.init(k_p, env, episodes), evader.init(k_e, env, episodes))
 
         def step(carry, k):
-            obs, state, mem, fin = carry
+            obs, state, (mem_p, mem_e), fin = carry
             kp, ke = jax.random.split(k)
-            a_p, _ = pursuer.act(p_params, env, kp, obs, state, None)
-            a_e, mem = evader.act(e_params, env, ke, obs, state, mem)
+            a_p, mem_p = pursuer.act(p_params, env, kp, obs, state, mem_p)
+            a_e, mem_e = evader.act(e_params, env, ke, obs, state, mem_e)
             stepped, _, done, info = jax.vmap(env.advance)(state, jnp.concatenate([a_p, a_e], 1))
             p, e = state.drones.pos[:, 0], state.drones.pos[:, env.num_pursuers]
             close = (jnp.linalg.norm(p - e, axis=-1) < near) & ~fin
@@ -57,7 +57,7 @@ def counts(env, pursuer, p_params, evader, e_params, episodes, seed, near, wall)
                 "exits": jnp.sum(info["left"][:, 0] & ~fin),
             }
             state = select_arenas(fin, state, stepped)
-            return (jax.vmap(env.observe)(state), state, mem, fin | done), row
+            return (jax.vmap(env.observe)(state), state, (mem_p, mem_e), fin | done), row
 
         carry = (obs, state, mem, jnp.zeros(episodes, bool))
         _, rows = jax.lax.scan(step, carry, jax.random.split(k_run, env.cfg.episode_steps))
