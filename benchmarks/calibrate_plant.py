@@ -193,9 +193,10 @@ def train(name: str, seed: int, runs: Path, args, actuator: dict) -> dict:
         have = run_cfg["env"]["sim"]["actuator"]
         plain = lambda x: json.loads(json.dumps(x))  # noqa: E731  # tuples as YAML's lists
         wrong = {k: (have.get(k), v) for k, v in actuator.items() if have.get(k) != plain(v)}
+        wrong |= unlike_sets(run_cfg, args.train_set)
         if wrong or run_cfg["frames"] != args.frames or run_cfg["seed"] != seed:
             raise RuntimeError(
-                f"{out} is not this run (actuator {wrong}); remove it or drop --reuse"
+                f"{out} is not this run (actuator or --train-set {wrong}); remove it or drop --reuse"
             )
         return {"run": str(out), "seed": seed, "seconds": None, "reused": True}
     cmd = [
@@ -205,9 +206,24 @@ def train(name: str, seed: int, runs: Path, args, actuator: dict) -> dict:
     ]  # fmt: skip
     if name == "calibrated":
         cmd += ["--config", str(Path(args.out).resolve())]
+    for kv in args.train_set:
+        cmd += ["--set", kv]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True)
     return {"run": str(out), "seed": seed, "seconds": time.perf_counter() - t0, "reused": False}
+
+
+def unlike_sets(run_cfg: dict, sets: list[str]) -> dict:
+    """The `--train-set` paths whose value the run's config.yaml does not have (path → both)."""
+    wrong = {}
+    for kv in sets:
+        path, _, value = kv.partition("=")
+        node = run_cfg
+        for part in path.split(".")[1:]:  # the run's config is the `train` section
+            node = node.get(part, {}) if isinstance(node, dict) else {}
+        if node != yaml.safe_load(value):
+            wrong[path] = (node, value)
+    return wrong
 
 
 def sim2sim_module():
@@ -339,6 +355,7 @@ def steps23(args, cal: Calibration) -> dict:
         print("\n".join(gap_table(summary)), flush=True)
     return {
         "frames": args.frames,
+        "train_set": args.train_set,
         "episodes": args.episodes,
         "eval_seed": args.seed,
         "seeds": per_seed,
@@ -387,6 +404,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", default="runs/calibrate_plant", help="folder of the runs")
     ap.add_argument("--reuse", action="store_true", help="reuse runs that already finished")
     ap.add_argument("--json", help="write every number here")
+    ap.add_argument(
+        "--train-set",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        help="overrides for both trainings (`agilepe train --set`), e.g. "
+        "train.env.sim.randomization.enabled=false: the calibration without randomization",
+    )
     s2s = sim2sim_module()
     s2s.add_plant_arguments(ap, "calibrate to, and fly on, an unlike vehicle")
     args = ap.parse_args(argv)

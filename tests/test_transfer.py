@@ -435,6 +435,18 @@ def test_benchmarks_refuse_a_bad_plant_override_naming_the_field(name, argv, cap
     assert "airframe.body_mass" in err and "[0.005, 50]" in err
 
 
+def test_calibrate_plant_reuse_checks_the_train_set_overrides(monkeypatch):
+    """A reused run must carry each `--train-set` value; a missing or other value is named."""
+    bench = _benchmark("calibrate_plant", monkeypatch)
+    cfg = {"env": {"sim": {"randomization": {"enabled": False}}}, "frames": 10}
+    off = "train.env.sim.randomization.enabled=false"
+    assert bench.unlike_sets(cfg, [off]) == {}
+    assert bench.unlike_sets(cfg, ["train.frames=10"]) == {}
+    wrong = bench.unlike_sets(cfg, ["train.env.sim.randomization.enabled=true"])
+    assert wrong == {"train.env.sim.randomization.enabled": (False, "true")}
+    assert "train.env.sim.bogus" in bench.unlike_sets(cfg, ["train.env.sim.bogus=1"])
+
+
 def _s2s_file(fov_train, fov_mj, oob_mj, role="pursuer"):
     """A `sim2sim.py --json` result of one match: the learned `role` against `scripted:flee`."""
     n = len(fov_train)
