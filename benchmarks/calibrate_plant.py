@@ -26,6 +26,10 @@ a slower excitation (`--yaw-hold 4`: each command held 4 control steps) at half 
     python benchmarks/calibrate_plant.py --command-latency 0.02 --plant-set \
         airframe.body_mass=0.78 airframe.motor_tau_up=0.025 ...   # an unlike vehicle
 
+`--train-set KEY=VALUE …` passes overrides to both trainings (`agilepe train --set`), e.g.
+`train.env.sim.randomization.enabled=false`: a policy trained on the randomized defaults may
+already cover the plant, and without randomization the nominal model alone is compared.
+
 `--plant-set` / `--command-latency` calibrate to (and fly the sim-to-sim runs on) a vehicle
 unlike the nominal one; the commands still go out through the nominal airframe's hover
 thrust, as the runtime sends them, so its mass error shows in the fitted thrust gain.
