@@ -11,7 +11,7 @@ from agilepe.config import ConfigError
 from agilepe.control.scripted import ScriptConfig
 from agilepe.env import EnvConfig, PursuitEvasion
 from agilepe.eval.match import play
-from agilepe.policies.scripted import names, resolve
+from agilepe.policies.scripted import ScriptedPolicy, names, resolve
 from agilepe.sim import quaternion as Q
 
 ENV = PursuitEvasion(EnvConfig())
@@ -64,6 +64,41 @@ def test_flee_opens_the_distance_from_a_slow_pursuer():
         r_h["trajectory"]["pos"][:, :, 0] - r_h["trajectory"]["pos"][:, :, 1], axis=-1
     )
     assert np.mean(d_h[:, t3]) < np.mean(d_h[:, 0])
+
+
+def test_press_crowds_a_still_pursuer_from_the_centre_side_and_stays_inside():
+    """Against a pursuer that holds its spawn point (hover, flown as a pursuer), the pressing
+    evader settles about `press_distance` off it, nearer the arena's centre than it is."""
+    still = ScriptedPolicy("hover", "pursuer", "omniscient")
+    r = play(ENV, still, resolve("scripted:press:omniscient"), jax.random.PRNGKey(5), 32, record=32)
+    pos = r["trajectory"]["pos"]
+    t = int(4.0 / ENV.cfg.sim.control_dt)
+    p, e = pos[:, t, 0], pos[:, t, 1]
+    dist = np.linalg.norm(p - e, axis=-1)
+    assert abs(np.median(dist) - ScriptConfig().press_distance) < 0.2, dist
+    off = np.linalg.norm(p[:, :2], axis=-1) > 1.0  # pursuers clearly off the centre
+    inner = np.linalg.norm(e[:, :2], axis=-1) < np.linalg.norm(p[:, :2], axis=-1)
+    assert off.sum() >= 8 and inner[off].mean() > 0.8, (off.sum(), inner[off].mean())
+    assert not np.any(r["evader_oob"]) and np.mean(r["length"]) > 0.9 * ENV.cfg.episode_steps
+    # A fleeing evader does not crowd it (the test can fail).
+    r_f = play(
+        ENV, still, resolve("scripted:flee:omniscient"), jax.random.PRNGKey(5), 32, record=32
+    )
+    far = np.linalg.norm(
+        r_f["trajectory"]["pos"][:, t, 0] - r_f["trajectory"]["pos"][:, t, 1], axis=-1
+    )
+    assert np.median(far) > 2.0, far
+
+
+def test_training_scripts_resolve_join_populations_and_stay_out_of_the_registry():
+    assert "scripted:press" not in names() and len(names("evader")) == 6
+    assert resolve("scripted:press").role == "evader"
+    both = resolve("scripted:evaders+scripted:press+scripted:press:omniscient")
+    labels = [m.label for m in both.members]
+    assert len(labels) == 12 and labels[-2:] == ["scripted:press", "scripted:press:omniscient"]
+    assert labels[:10] == [m.label for m in resolve("scripted:evaders").members]
+    with pytest.raises(ConfigError, match="mixes pursuers and evaders"):
+        resolve("scripted:evaders+scripted:pn")
 
 
 @pytest.mark.slow  # 1 800 full episodes over 18 compiled pairs: a soak, about 2 minutes

@@ -64,6 +64,8 @@ class ScriptConfig(Validated):
     """Yaw rate (rad/s) a pursuer turns at while it has no target in view."""
     waypoint_timeout: float = bounded(4.0, 0.1, 60.0)
     """Seconds before a waypoint evader picks a new waypoint anyway."""
+    press_distance: float = bounded(0.9, 0.3, 5.0)
+    """Distance (m) the pressing evader holds from the pursuer."""
 
 
 @dataclass(frozen=True)
@@ -374,6 +376,23 @@ def fast_spin(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
         Q.yaw(view.quat),
         mem.side * jnp.float32(ctx.cfg.spin_rate),
     )
+
+
+def press(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):
+    """Crowd the pursuer: hold `press_distance` off it, between it and the arena's centre,
+    moving with it and sliding round it, so a pursuer that backs away from a close evader
+    backs toward a wall (the state the league's own evaders never produce)."""
+    threat, t_vel, _, known = nearest_opponent(view)
+    rel = unit(_horizontal(view.pos - threat))
+    inward = unit(_horizontal(-threat))  # from the pursuer toward the arena's centre
+    mid = rel + inward
+    # Directly on the wall's side of the pursuer the two cancel: go round on the own side.
+    spot = jnp.where(jnp.linalg.norm(mid) > 0.2, unit(mid), jnp.array([-rel[1], rel[0], 0.0]))
+    target = (threat + ctx.cfg.press_distance * spot).at[2].set(threat[2])
+    slide = mem.side * 0.3 * speed * jnp.array([-spot[1], spot[0], 0.0])
+    v = goto_velocity(ctx, view, target, _horizontal(t_vel) + slide)
+    v = jnp.where(known, v, goto_velocity(ctx, view, mem.home, jnp.zeros(3)))
+    return fly_velocity(ctx, view, mem, v, speed, watch_heading(view, mem, threat, known))
 
 
 def hover(ctx: Ctx, view: View, mem: Memory, key: Array, speed: Array):

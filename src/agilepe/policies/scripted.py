@@ -63,6 +63,19 @@ REGISTRY: dict[str, Spec] = {
     "hover": Spec("evader", S.hover, "hover at the spawn point: a static target"),
 }
 
+TRAINING: dict[str, Spec] = {
+    "press": Spec(
+        "evader", S.press, "crowd the pursuer 0.9 m off on the centre's side: backs it to a wall"
+    ),
+}
+"""Scripts resolvable by name for training but kept out of `names()`, so every benchmark of
+the registered scripts keeps measuring against the same opponents: they shape what a learner
+meets, they are not the yardstick."""
+
+
+def _spec(key: str) -> Spec:
+    return REGISTRY[key] if key in REGISTRY else TRAINING[key]
+
 
 @dataclass(frozen=True)
 class ScriptedPolicy(Policy):
@@ -76,7 +89,7 @@ class ScriptedPolicy(Policy):
     @property
     def behaviour(self) -> Callable:
         """The pure behaviour function (view, memory, key, speed) it flies."""
-        return REGISTRY[self.name].fn
+        return _spec(self.name).fn
 
     @property
     def label(self) -> str:
@@ -157,7 +170,11 @@ def resolve(name: str, cfg: S.ScriptConfig | None = None) -> Policy:
     if name in POPULATIONS:
         return PopulationPolicy(resolve(POPULATIONS[name], cfg).members, name=name)
     if "+" in name:
-        members = tuple(resolve(part.strip(), cfg) for part in name.split("+"))
+        parts = [resolve(part.strip(), cfg) for part in name.split("+")]
+        # A named population among the parts joins with its members (scripted:evaders+…).
+        members = tuple(
+            m for p in parts for m in (p.members if isinstance(p, PopulationPolicy) else (p,))
+        )
         if len({m.role for m in members}) != 1:
             raise ConfigError(f"opponent {name!r} mixes pursuers and evaders: use one role")
         return PopulationPolicy(members)
@@ -168,17 +185,17 @@ def resolve(name: str, cfg: S.ScriptConfig | None = None) -> Policy:
             f"<name> one of {', '.join(REGISTRY)}"
         )
     key = parts[1]
-    if key not in REGISTRY:
+    if key not in REGISTRY and key not in TRAINING:
         raise ConfigError(
-            f"unknown scripted policy {key!r}: choose one of {', '.join(REGISTRY)}, or a "
-            f"population: {', '.join(POPULATIONS)}"
+            f"unknown scripted policy {key!r}: choose one of {', '.join([*REGISTRY, *TRAINING])},"
+            f" or a population: {', '.join(POPULATIONS)}"
         )
     perception = parts[2] if len(parts) == 3 else "limited"
     if perception not in PERCEPTIONS:
         raise ConfigError(
             f"perception {perception!r} of {name!r} is not one of {', '.join(PERCEPTIONS)}"
         )
-    return ScriptedPolicy(key, REGISTRY[key].role, perception, cfg or S.ScriptConfig())
+    return ScriptedPolicy(key, _spec(key).role, perception, cfg or S.ScriptConfig())
 
 
 def names(role: str | None = None) -> list[str]:
