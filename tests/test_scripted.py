@@ -1,6 +1,8 @@
 """Scripted pursuers and evaders: they pursue, flee, stay inside, and respect their perception."""
 
+import argparse
 import dataclasses
+import json
 
 import jax
 import jax.numpy as jnp
@@ -10,6 +12,7 @@ import pytest
 from agilepe.config import ConfigError
 from agilepe.control.scripted import ScriptConfig
 from agilepe.env import EnvConfig, PursuitEvasion
+from agilepe.eval.commands import cmd_list_opponents
 from agilepe.eval.match import play
 from agilepe.policies.scripted import ScriptedPolicy, names, resolve
 from agilepe.sim import quaternion as Q
@@ -90,7 +93,7 @@ def test_press_crowds_a_still_pursuer_from_the_centre_side_and_stays_inside():
     assert np.median(far) > 2.0, far
 
 
-def test_training_scripts_resolve_join_populations_and_stay_out_of_the_registry():
+def test_training_scripts_resolve_join_populations_and_stay_out_of_the_registry(capsys):
     assert "scripted:press" not in names() and len(names("evader")) == 6
     assert resolve("scripted:press").role == "evader"
     both = resolve("scripted:evaders+scripted:press+scripted:press:omniscient")
@@ -99,6 +102,10 @@ def test_training_scripts_resolve_join_populations_and_stay_out_of_the_registry(
     assert labels[:10] == [m.label for m in resolve("scripted:evaders").members]
     with pytest.raises(ConfigError, match="mixes pursuers and evaders"):
         resolve("scripted:evaders+scripted:pn")
+    cmd_list_opponents(argparse.Namespace(json=True))
+    listed = {r["name"]: r for r in json.loads(capsys.readouterr().out)}
+    assert listed["scripted:press"]["description"].endswith("(training only)")
+    assert not listed["scripted:flee"]["description"].endswith("(training only)")
 
 
 @pytest.mark.slow  # 1 800 full episodes over 18 compiled pairs: a soak, about 2 minutes
