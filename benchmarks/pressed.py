@@ -2,8 +2,9 @@
 
     python benchmarks/pressed.py RUN [--member refined] [--episodes 64] [--json]
 
-The chosen pursuer (default: `refined`) plays every scripted evader, the outside evaders of
-generalization.py and the league's own evader members (`iter0`, the last round, its
+The chosen pursuer (default: `refined`) plays every scripted evader (the training-only
+`scripted:press` too, in both perceptions), the outside evaders of generalization.py and
+the league's own evader members (`iter0`, the last round, its
 exploiter, `refined`: those the pool holds) for `--episodes` episodes at nominal dynamics.
 For each it prints the share of the pursuer's live steps with the evader within `--near`
 metres, the share with the evader that close while the pursuer is within `--wall` metres of
@@ -27,6 +28,7 @@ from agilepe.env.pursuit_evasion import select_arenas
 from agilepe.league.run import load_pools
 from agilepe.policies import names, resolve
 from agilepe.policies.pool import newest_main
+from agilepe.policies.scripted import TRAINING
 
 
 def counts(env, pursuer, p_params, evader, e_params, episodes, seed, near, wall) -> dict:
@@ -89,6 +91,10 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"{args.run} has no member {member!r} (members: {', '.join(have)})")
     p_params = p_pool.member_params(have.index(member))
     evaders = [(resolve(s), None, s) for s in names("evader")]
+    for k in TRAINING:  # made to produce this state: a check that it does
+        evaders += [
+            (resolve(f"scripted:{k}{p}"), None, f"scripted:{k}{p}") for p in ("", ":omniscient")
+        ]
     evaders += [(e, None, e.label) for e in EXTERNAL_EVADERS]
     e_policy, e_pool = pools["evader"]
     e_have = e_pool.names()
