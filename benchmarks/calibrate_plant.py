@@ -372,8 +372,19 @@ def over_seeds(per_seed: list[dict]) -> dict:
     from scipy.stats import t as student
 
     out = {}
-    for key in ("gap", "gap_randomized", "mujoco_in_fov"):
-        x = np.array([s["summary"]["change"][key]["mean"] for s in per_seed])
+    # Besides the signed change: the change of the gap's size, |calibrated| − |default|, since
+    # a simulator that is too pessimistic mismatches the plant as much as one too optimistic.
+    size = {
+        "abs_gap": [
+            abs(s["summary"]["calibrated"]["gap"]["mean"])
+            - abs(s["summary"]["default"]["gap"]["mean"])
+            for s in per_seed
+        ]
+    }
+    for key in ("gap", "gap_randomized", "mujoco_in_fov", "abs_gap"):
+        x = np.array(
+            size[key] if key in size else [s["summary"]["change"][key]["mean"] for s in per_seed]
+        )
         ci = (
             float(student.ppf(0.975, len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x)))
             if len(x) > 1

@@ -447,6 +447,22 @@ def test_calibrate_plant_reuse_checks_the_train_set_overrides(monkeypatch):
     assert "train.env.sim.bogus" in bench.unlike_sets(cfg, ["train.env.sim.bogus=1"])
 
 
+def test_calibrate_plant_over_seeds_measures_the_gap_s_size_too(monkeypatch):
+    """Two seeds, hand-made: the signed change is averaged as given; the size change is
+    |calibrated gap| − |default gap|, so a pessimistic default (−0.03) shrinking to +0.01
+    counts as −0.02 where the signed change says +0.04."""
+    bench = _benchmark("calibrate_plant", monkeypatch)
+    one = lambda g0, g1: {"summary": {  # noqa: E731
+        "default": {"gap": {"mean": g0}}, "calibrated": {"gap": {"mean": g1}},
+        "change": {k: {"mean": g1 - g0} for k in ("gap", "gap_randomized", "mujoco_in_fov")},
+    }}  # fmt: skip
+    out = bench.over_seeds([one(-0.03, 0.01), one(0.05, 0.02)])
+    np.testing.assert_allclose(out["gap"]["per_seed"], [0.04, -0.03])
+    np.testing.assert_allclose(out["abs_gap"]["per_seed"], [-0.02, -0.03])
+    np.testing.assert_allclose(out["abs_gap"]["mean"], -0.025)
+    assert out["abs_gap"]["ci"] > 0
+
+
 def _s2s_file(fov_train, fov_mj, oob_mj, role="pursuer"):
     """A `sim2sim.py --json` result of one match: the learned `role` against `scripted:flee`."""
     n = len(fov_train)
