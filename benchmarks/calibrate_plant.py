@@ -371,20 +371,17 @@ def over_seeds(per_seed: list[dict]) -> dict:
     """Mean over training seeds of each per-seed change, ± its 95 % CI across seeds (t)."""
     from scipy.stats import t as student
 
-    out = {}
+    changes = {
+        key: [s["summary"]["change"][key]["mean"] for s in per_seed]
+        for key in ("gap", "gap_randomized", "mujoco_in_fov")
+    }
     # Besides the signed change: the change of the gap's size, |calibrated| − |default|, since
     # a simulator that is too pessimistic mismatches the plant as much as one too optimistic.
-    size = {
-        "abs_gap": [
-            abs(s["summary"]["calibrated"]["gap"]["mean"])
-            - abs(s["summary"]["default"]["gap"]["mean"])
-            for s in per_seed
-        ]
-    }
-    for key in ("gap", "gap_randomized", "mujoco_in_fov", "abs_gap"):
-        x = np.array(
-            size[key] if key in size else [s["summary"]["change"][key]["mean"] for s in per_seed]
-        )
+    size = lambda s, name: abs(s["summary"][name]["gap"]["mean"])  # noqa: E731
+    changes["abs_gap"] = [size(s, "calibrated") - size(s, "default") for s in per_seed]
+    out = {}
+    for key, values in changes.items():
+        x = np.array(values)
         ci = (
             float(student.ppf(0.975, len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x)))
             if len(x) > 1

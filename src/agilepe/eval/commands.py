@@ -13,7 +13,7 @@ from agilepe.cli_support import check_out_file
 from agilepe.cli_support import seed as seed_type
 from agilepe.config import SECTIONS, ConfigError, load_yaml, override, require_full_paths
 from agilepe.env import EnvConfig, PursuitEvasion
-from agilepe.policies.scripted import POPULATIONS, REGISTRY, TRAINING, names, resolve
+from agilepe.policies.scripted import POPULATIONS, SCRIPTS, TRAINING, names, resolve
 
 
 def env_from_args(args: argparse.Namespace) -> PursuitEvasion:
@@ -51,10 +51,8 @@ def load_policy(spec: str, role: str, env: PursuitEvasion | None = None):
 
 def cmd_list_opponents(args: argparse.Namespace) -> int:
     """Print every scripted policy with its role and a one-line description."""
-    rows = [(f"scripted:{k}", s.role, s.description) for k, s in REGISTRY.items()]
-    rows += [
-        (f"scripted:{k}", s.role, f"{s.description} (training only)") for k, s in TRAINING.items()
-    ]
+    only = {k: " (training only)" for k in TRAINING}
+    rows = [(f"scripted:{k}", s.role, s.description + only.get(k, "")) for k, s in SCRIPTS.items()]
     if args.json:
         print(json.dumps([dict(zip(("name", "role", "description"), r)) for r in rows]))
         return 0

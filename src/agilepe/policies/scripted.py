@@ -72,9 +72,8 @@ TRAINING: dict[str, Spec] = {
 the registered scripts keeps measuring against the same opponents: they shape what a learner
 meets, they are not the yardstick."""
 
-
-def _spec(key: str) -> Spec:
-    return REGISTRY[key] if key in REGISTRY else TRAINING[key]
+SCRIPTS: dict[str, Spec] = REGISTRY | TRAINING
+"""Every script a name resolves to: the registered ones, then the training-only ones."""
 
 
 @dataclass(frozen=True)
@@ -89,7 +88,7 @@ class ScriptedPolicy(Policy):
     @property
     def behaviour(self) -> Callable:
         """The pure behaviour function (view, memory, key, speed) it flies."""
-        return _spec(self.name).fn
+        return SCRIPTS[self.name].fn
 
     @property
     def label(self) -> str:
@@ -185,9 +184,9 @@ def resolve(name: str, cfg: S.ScriptConfig | None = None) -> Policy:
             f"<name> one of {', '.join(REGISTRY)}"
         )
     key = parts[1]
-    if key not in REGISTRY and key not in TRAINING:
+    if key not in SCRIPTS:
         raise ConfigError(
-            f"unknown scripted policy {key!r}: choose one of {', '.join([*REGISTRY, *TRAINING])},"
+            f"unknown scripted policy {key!r}: choose one of {', '.join(SCRIPTS)},"
             f" or a population: {', '.join(POPULATIONS)}"
         )
     perception = parts[2] if len(parts) == 3 else "limited"
@@ -195,7 +194,7 @@ def resolve(name: str, cfg: S.ScriptConfig | None = None) -> Policy:
         raise ConfigError(
             f"perception {perception!r} of {name!r} is not one of {', '.join(PERCEPTIONS)}"
         )
-    return ScriptedPolicy(key, _spec(key).role, perception, cfg or S.ScriptConfig())
+    return ScriptedPolicy(key, SCRIPTS[key].role, perception, cfg or S.ScriptConfig())
 
 
 def names(role: str | None = None) -> list[str]:
