@@ -605,6 +605,31 @@ def test_pinned_starts_put_the_pursuer_at_a_wall_with_the_evader_close_in_view()
     )
 
 
+def test_pinned_bearing_spreads_the_evader_beside_the_pursuer():
+    """pinned_bearing 90 puts the pinned evader up to 90° off the pursuer's heading (outside
+    its 45° cone in about half the starts), where the default 30 keeps it within 30°."""
+    keys = jax.random.split(jax.random.PRNGKey(5), 2048)
+
+    def bearings(cfg: EnvConfig) -> tuple[np.ndarray, np.ndarray]:
+        env = PursuitEvasion(cfg)
+        params = env.default_params().replace(pinned_share=jnp.float32(1.0))
+        _, s = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
+        pos, quat = np.asarray(s.drones.pos), np.asarray(s.drones.quat)
+        w, x, y, z = quat[:, 0].T
+        yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        d = pos[:, 1, :2] - pos[:, 0, :2]
+        off = np.degrees(np.angle(np.exp(1j * (np.arctan2(d[:, 1], d[:, 0]) - yaw))))
+        half = np.array(cfg.arena[:2]) / 2
+        inside = np.all(np.abs(pos[:, 1, :2]) < half - 0.25 - 1e-4, axis=1)  # not clipped
+        return np.abs(off), inside
+
+    narrow, inside_n = bearings(EnvConfig())
+    wide, inside_w = bearings(EnvConfig(pinned_bearing=90.0))
+    assert narrow[inside_n].max() <= 30.0 + 0.5
+    assert wide[inside_w].max() <= 90.0 + 0.5 and wide[inside_w].max() > 80.0
+    assert 0.35 < np.mean(wide[inside_w] > 45.0) < 0.65
+
+
 def test_pinned_starts_in_a_larger_team_keep_clear_of_the_other_drones():
     """2 vs 1 at pinned_share 1: pursuer 0 and the evader are pinned unless that would bring
     them within the safety distance of pursuer 1, which stays where it spawned."""

@@ -554,6 +554,23 @@ def test_the_refinement_ramps_smoothness_under_its_noise_after_the_last_round(tm
     assert off.done and not off.refining
 
 
+def test_the_league_pinned_share_replaces_the_curriculum_s_in_the_rounds_only(tmp_path):
+    """`league.pinned_share` sets the rounds' and the refinement's pinned share; the warm-up
+    keeps the curriculum's (here 0), and −1 leaves the curriculum's share everywhere."""
+    sets = [*TINY, "train.curriculum.pinned_share=0.1"]
+    cfg = load_league_config("quick", "pfsp", [*sets, "league.pinned_share=0.3"])
+    run = LeagueRun(cfg, tmp_path / "on")
+    run.sides = {
+        r: Side(r, WinRates(cfg.league, r), Plateau(5, 0.01, 1)) for r in ("pursuer", "evader")
+    }
+    assert float(run.values().pinned_share) == np.float32(0.3)
+    run.round = cfg.rounds
+    assert run.refining and float(run.values().pinned_share) == np.float32(0.3)
+    assert curriculum_end(cfg.train)["pinned_share"] == pytest.approx(0.1)
+    plain = LeagueRun(load_league_config("quick", "pfsp", sets), tmp_path / "off")
+    assert float(plain.values().pinned_share) == np.float32(0.1)
+
+
 def test_export_names_a_league_member(fsp_run, tmp_path, capsys):
     """`agilepe export L@pursuer:iter1` writes that member: its ONNX actions are the JAX
     policy's, and the metadata names the member."""

@@ -186,8 +186,8 @@ def pinned_start(u: Array, cfg: EnvConfig, cylinders: Array) -> tuple[Array, Arr
     yaw, velocities (2, 3), clear) from `u` (PINNED_UNIFORMS,) uniform numbers in [0, 1).
 
     The pursuer is 0.25–0.6 m from a random side wall, facing into the arena within ±45°,
-    drifting at up to 0.5 m/s toward the wall; the evader is 0.7–1.2 m ahead of it within
-    ±30° of its heading (so in its cone; kept 0.25 m inside the arena near a corner), at its
+    drifting at up to 0.5 m/s toward the wall; the evader is 0.7–1.2 m off it within
+    ±`cfg.pinned_bearing` of its heading (30°: in its cone; kept 0.25 m inside the arena), at its
     height ± 0.3 m, closing at up to 1.5 m/s: a state the game itself seldom reaches (an
     evader close to the pursuer while it is at a wall). `clear` is false where it would touch
     an obstacle.
@@ -208,7 +208,7 @@ def pinned_start(u: Array, cfg: EnvConfig, cylinders: Array) -> tuple[Array, Arr
     p = outward * (half_across - gap) + along * (half_along * (2 * u[3] - 1)) + up * z
     inward = jnp.arctan2(-outward[1], -outward[0])
     yaw = inward + jnp.radians(45.0) * (2 * u[4] - 1)
-    bearing = yaw + jnp.radians(30.0) * (2 * u[5] - 1)
+    bearing = yaw + jnp.radians(cfg.pinned_bearing) * (2 * u[5] - 1)
     dist = 0.7 + 0.5 * u[6]
     e = p + dist * jnp.stack([jnp.cos(bearing), jnp.sin(bearing), 0.0])
     e = e + up * 0.3 * (2 * u[7] - 1)

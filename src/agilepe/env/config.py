@@ -97,6 +97,9 @@ class EnvConfig(Validated):
     """Least distance (m) of a spawn from the walls."""
     spawn_height: tuple[float, float] = bounded((1.0, 2.0), 0.05, 100.0)
     """Range of spawn heights (m)."""
+    pinned_bearing: float = bounded(30.0, 0.0, 180.0)
+    """Half-width (°) of the evader's bearing off the pursuer's heading in a pinned start
+    (`arena.pinned_start`): 30 keeps it in the cone, 90 reaches beside the pursuer."""
     fov_half_angle: float = bounded(45.0, 0.1, 180.0)
     """Nominal FOV cone half-angle (degrees) about body +x; used by the reward and metrics."""
     detection_range: float = bounded(10.0, 0.1, 1000.0)

@@ -69,6 +69,11 @@ class LeagueConfig(Validated):
     evader_magnet: float = bounded(-1.0, -1.0, 100.0)
     """The learning evader's own magnet weight; −1 (the default): `magnet` for both."""
 
+    pinned_share: float = bounded(-1.0, -1.0, 1.0)
+    """Share of the rounds' and the refinement's episodes that start pinned at a wall
+    (`train.curriculum.pinned_share`), so the warm-up can go without; −1 (the default): the
+    curriculum's share throughout."""
+
     exploiter: str = choice("none", "none", "evader", "pursuer", "both")
     """Roles that get a main exploiter (FSP, PFSP; AlphaStar's league): a third learner on as
     many arenas as a main learner's, warm-started from the warm-up and never reset, that trains

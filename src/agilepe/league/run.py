@@ -219,6 +219,8 @@ class LeagueRun:
         refinement ramps the smoothness weight up under its own randomization strength."""
         t = self.cfg.train
         v = {**curriculum_end(t), "opponent_speed": 1.0}
+        if self.cfg.league.pinned_share >= 0.0:
+            v["pinned_share"] = self.cfg.league.pinned_share
         smooth = t.env.reward.smooth
         if self.refining:
             r = t.refine
