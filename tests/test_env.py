@@ -373,6 +373,29 @@ def test_penalties_fire_only_in_their_regions(open_env):
     assert float(one_step(env, calm, jump)[4]["reward_terms"]["smooth"][0]) < 0.0
 
 
+def test_exit_bonus_pays_the_evader_when_the_pursuer_leaves(open_env):
+    """reward.exit_bonus > 0 adds its weight to the evader's reward at the step the pursuer
+    leaves (and nothing when the evader leaves or the pursuer stays); at 0 no term exists and
+    the totals are the game's."""
+    from dataclasses import replace
+
+    cfg = open_env.cfg
+    bonus = PursuitEvasion(replace(cfg, reward=replace(cfg.reward, exit_bonus=7.0)))
+    _, state = open_env.reset(jax.random.PRNGKey(7))
+    cases = {
+        "pursuer out": ([[3.2, 0.0, 1.5], [0.0, 0.0, 1.5]], [0.0, 7.0]),
+        "evader out": ([[0.0, 0.0, 1.5], [3.2, 0.0, 1.5]], [0.0, 0.0]),
+        "inside": ([[0.0, 0.0, 1.5], [1.0, 0.0, 1.5]], [0.0, 0.0]),
+    }
+    for name, (pos, want) in cases.items():
+        s = place(open_env, state, pos)
+        _, _, r_game, _, info_game = one_step(open_env, s)
+        _, _, r_bonus, _, info = one_step(bonus, s)
+        assert "exit_bonus" not in info_game["reward_terms"], name
+        np.testing.assert_allclose(info["reward_terms"]["exit_bonus"], want, err_msg=name)
+        np.testing.assert_allclose(r_bonus - r_game, want, atol=1e-4, err_msg=name)
+
+
 def test_terminations(open_env):
     env = open_env
     _, state = env.reset(jax.random.PRNGKey(7))

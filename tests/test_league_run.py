@@ -456,6 +456,7 @@ def test_exploiter_roles_and_sp_refuses_them():
         warm = {r: ppo.init_train_state(jax.random.PRNGKey(i), *dims) for i, r in enumerate(roles)}
         split.build(jax.random.PRNGKey(9), warm)
         assert list(split.exploiters) == ["evader"]
+        assert split.exploiters["evader"].env is env  # the game's reward unless asked
         mine = split.exploiter_state("evader").actor_params
         assert _same(mine, warm["evader"].actor_params) == (init == "warmup")
         # Every warm start runs its learning-rate schedule over the league, not the warm-up's 4.
@@ -569,6 +570,27 @@ def test_the_league_pinned_share_replaces_the_curriculum_s_in_the_rounds_only(tm
     assert curriculum_end(cfg.train)["pinned_share"] == pytest.approx(0.1)
     plain = LeagueRun(load_league_config("quick", "pfsp", sets), tmp_path / "off")
     assert float(plain.values().pinned_share) == np.float32(0.1)
+
+
+def test_the_exit_bonus_goes_to_the_evader_exploiter_s_arenas_only():
+    """`league.exploiter_exit_bonus` builds the evader exploiter's trainer on arenas that pay
+    it; the main learners keep the game's reward, and a pursuer exploiter never gets it."""
+    from agilepe.league.strategy import SplitArenas
+
+    sets = [*TINY, "league.exploiter=both", "league.exploiter_exit_bonus=50"]
+    cfg = load_league_config("quick", "pfsp", sets)
+    env = PursuitEvasion(cfg.train.env)
+    split = SplitArenas(cfg, env, prioritized=True)
+    dims = (env.obs_dim, env.global_state_dim, 4, cfg.train.net, split.ppo, 4)
+    warm = {
+        r: ppo.init_train_state(jax.random.PRNGKey(i), *dims)
+        for i, r in enumerate(("pursuer", "evader"))
+    }
+    split.build(jax.random.PRNGKey(9), warm)
+    assert split.exploiters["evader"].env.cfg.reward.exit_bonus == 50.0
+    assert split.exploiters["pursuer"].env is env
+    assert all(t.env is env for t in split.trainers.values())
+    assert env.cfg.reward.exit_bonus == 0.0
 
 
 def test_export_names_a_league_member(fsp_run, tmp_path, capsys):

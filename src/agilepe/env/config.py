@@ -62,6 +62,10 @@ class RewardConfig(Validated):
     """Weight (× `fov_dist`) of the zero-sum core over the steps an early end leaves unplayed,
     scored like the in-FOV rate: a lost evader (left, crashed or captured) as seen at distance
     0 for the rest, a crashed pursuer as blind; paid at the last step."""
+    exit_bonus: float = bounded(0.0, 0.0, 10000.0)
+    """Reward to every evader at the step a pursuer leaves the arena or flies into an obstacle;
+    0 (the game) pays none. A static weight: a league's main evader exploiter trains with it
+    (`league.exploiter_exit_bonus`) to look for states the pursuer leaves from."""
     forfeit_horizon: float = bounded(100.0, 1.0, 1e6)
     """H (steps): the unplayed rest of an episode is worth Σ_k≤R (1 − 1/H)^k steps, its
     discounted length at PPO's γ = 1 − 1/H (0.99 ⇔ 100)."""

@@ -564,6 +564,9 @@ class PursuitEvasion:
             "alive": alive,
             "forfeit": forfeit,
         }
+        if cfg.reward.exit_bonus > 0.0:  # static: only an exit-seeking exploiter's arenas
+            paid = jnp.where(jnp.any(left[:n]), cfg.reward.exit_bonus, 0.0)
+            terms["exit_bonus"] = jnp.where(jnp.arange(self.num_agents) >= n, paid, 0.0)
         total = sum(terms.values())
 
         truncated = (stepped.t >= cfg.episode_steps) & ~terminated

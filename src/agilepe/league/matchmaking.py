@@ -81,6 +81,11 @@ class LeagueConfig(Validated):
     policy joins its role's pool as `exploitN`, so the main learner meets what it found. none
     (the default): the paper's league."""
 
+    exploiter_exit_bonus: float = bounded(0.0, 0.0, 10000.0)
+    """Reward the main evader exploiter gets each time the pursuer it plays leaves the arena
+    (`train.env.reward.exit_bonus`, in its own arenas only), so it looks for the states the
+    main pursuer leaves from and the pool keeps them; 0 (the default): the game's reward."""
+
     exploiter_symmetry: bool = True
     """Whether main exploiters train with the symmetry loss too (`train.ppo.symmetry_coef`);
     off, only the main learners do, and an exploiter answers the main policy as it plays."""

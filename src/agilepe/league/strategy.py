@@ -199,13 +199,27 @@ class SplitArenas(Strategy):
             if not self.cfg.league.exploiter_symmetry:
                 ppo_cfg = replace(ppo_cfg, symmetry_coef=0.0)
             trainer = Trainer(
-                self.env, role, target, t.net, ppo_cfg, self.total_iterations, self.mesh
+                self._exploiter_env(role),
+                role,
+                target,
+                t.net,
+                ppo_cfg,
+                self.total_iterations,
+                self.mesh,
             )
             carry = trainer.init(jax.random.fold_in(key, len(ROLES) + i))
             if self.cfg.league.exploiter_init == "warmup":
                 carry = trainer.place(carry.replace(train=self.restarted(warm[role])))
             self.exploiters[role] = trainer
             self.exploiter_carry[role] = carry
+
+    def _exploiter_env(self, role: Role) -> PursuitEvasion:
+        """The arenas `role`'s main exploiter trains in: an evader's pay the exit bonus."""
+        bonus = self.cfg.league.exploiter_exit_bonus
+        if role != "evader" or bonus <= 0.0:
+            return self.env
+        cfg = self.env.cfg
+        return PursuitEvasion(replace(cfg, reward=replace(cfg.reward, exit_bonus=bonus)))
 
     def train_state(self, role: Role) -> ppo.TrainState:
         """The train state of `role`'s own trainer."""
