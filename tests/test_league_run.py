@@ -591,6 +591,9 @@ def test_the_exit_bonus_goes_to_the_evader_exploiter_s_arenas_only():
     assert split.exploiters["pursuer"].env is env
     assert all(t.env is env for t in split.trainers.values())
     assert env.cfg.reward.exit_bonus == 0.0
+    for sets in (["league.exploiter=pursuer"], ["league.exploiter=none"]):
+        with pytest.raises(Exception, match="league.exploiter_exit_bonus = 5.0 pays an evader"):
+            load_league_config("quick", "pfsp", [*sets, "league.exploiter_exit_bonus=5"])
 
 
 def test_export_names_a_league_member(fsp_run, tmp_path, capsys):

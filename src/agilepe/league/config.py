@@ -65,6 +65,11 @@ class SelfPlayConfig(Validated):
                 "league.exploiter_refine = true needs a main exploiter: set league.exploiter "
                 "to evader, pursuer or both, or exploiter_refine to false"
             )
+        if self.league.exploiter_exit_bonus > 0 and "evader" not in self.league.exploiter_roles():
+            raise ConfigError(
+                f"league.exploiter_exit_bonus = {self.league.exploiter_exit_bonus} pays an evader "
+                "exploiter: set league.exploiter to evader or both, or the bonus to 0"
+            )
         for name in SPLIT_ARENAS_ONLY:
             if self.regime == "sp" and getattr(self.league, name) > 0:
                 raise ConfigError(
