@@ -377,8 +377,11 @@ def over_seeds(per_seed: list[dict]) -> dict:
     }
     # Besides the signed change: the change of the gap's size, |calibrated| − |default|, since
     # a simulator that is too pessimistic mismatches the plant as much as one too optimistic.
-    size = lambda s, name: abs(s["summary"][name]["gap"]["mean"])  # noqa: E731
-    changes["abs_gap"] = [size(s, "calibrated") - size(s, "default") for s in per_seed]
+    size = {
+        n: [abs(s["summary"][n]["gap"]["mean"]) for s in per_seed]
+        for n in ("calibrated", "default")
+    }
+    changes["abs_gap"] = [c - d for c, d in zip(size["calibrated"], size["default"])]
     out = {}
     for key, values in changes.items():
         x = np.array(values)

@@ -637,9 +637,7 @@ def test_pinned_bearing_spreads_the_evader_beside_the_pursuer():
         env = PursuitEvasion(cfg)
         params = env.default_params().replace(pinned_share=jnp.float32(1.0))
         _, s = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
-        pos, quat = np.asarray(s.drones.pos), np.asarray(s.drones.quat)
-        w, x, y, z = quat[:, 0].T
-        yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        pos, yaw = np.asarray(s.drones.pos), np.asarray(Q.yaw(s.drones.quat[:, 0]))
         d = pos[:, 1, :2] - pos[:, 0, :2]
         off = np.degrees(np.angle(np.exp(1j * (np.arctan2(d[:, 1], d[:, 0]) - yaw))))
         half = np.array(cfg.arena[:2]) / 2

@@ -432,6 +432,24 @@ def test_magnet_weights_per_role_and_sp_refuses_them():
         load_league_config("quick", "pfsp", ["league.magnet=-2"])
 
 
+def _fresh_sides(cfg) -> dict[str, Side]:
+    """Both roles' league bookkeeping as a run starts, with a short plateau window."""
+    return {r: Side(r, WinRates(cfg.league, r), Plateau(5, 0.01, 1)) for r in ("pursuer", "evader")}
+
+
+def _built_split(cfg, prioritized: bool):
+    """(env, SplitArenas built from random warm-up states, those states by role)."""
+    from agilepe.league.strategy import SplitArenas
+
+    env = PursuitEvasion(cfg.train.env)
+    split = SplitArenas(cfg, env, prioritized=prioritized)
+    dims = (env.obs_dim, env.global_state_dim, 4, cfg.train.net, split.ppo, 4)
+    roles = ("pursuer", "evader")
+    warm = {r: ppo.init_train_state(jax.random.PRNGKey(i), *dims) for i, r in enumerate(roles)}
+    split.build(jax.random.PRNGKey(9), warm)
+    return env, split, warm
+
+
 def test_exploiter_roles_and_sp_refuses_them():
     roles = {
         x: load_league_config("quick", "fsp", [f"league.exploiter={x}"]).league.exploiter_roles()
@@ -444,17 +462,10 @@ def test_exploiter_roles_and_sp_refuses_them():
         "both": ("pursuer", "evader"),
     }
     # It starts from its role's warm-up policy, or from fresh networks of its own.
-    from agilepe.league.strategy import SplitArenas
-
     for init in ("warmup", "fresh"):
         sets = [*TINY, "league.exploiter=evader", f"league.exploiter_init={init}"]
-        cfg = load_league_config("quick", "fsp", sets)
-        env = PursuitEvasion(cfg.train.env)
-        split = SplitArenas(cfg, env, prioritized=False)
-        dims = (env.obs_dim, env.global_state_dim, 4, cfg.train.net, split.ppo, 4)
+        env, split, warm = _built_split(load_league_config("quick", "fsp", sets), False)
         roles = ("pursuer", "evader")
-        warm = {r: ppo.init_train_state(jax.random.PRNGKey(i), *dims) for i, r in enumerate(roles)}
-        split.build(jax.random.PRNGKey(9), warm)
         assert list(split.exploiters) == ["evader"]
         assert split.exploiters["evader"].env is env  # the game's reward unless asked
         mine = split.exploiter_state("evader").actor_params
@@ -474,9 +485,7 @@ def test_scripted_episodes_stay_out_of_the_win_rates(tmp_path):
         load_league_config("quick", "sp", ["league.scripted_share=0.5"])
     cfg = load_league_config("quick", "pfsp", [*TINY, "league.scripted_share=0.5"])
     run = LeagueRun(cfg, tmp_path)
-    run.sides = {
-        r: Side(r, WinRates(cfg.league, r), Plateau(5, 0.01, 1)) for r in ("pursuer", "evader")
-    }
+    run.sides = _fresh_sides(cfg)
     run.pools = {r: SimpleNamespace(size=2) for r in ("pursuer", "evader")}
     for side in run.sides.values():
         side.win_rates.add_member()
@@ -530,9 +539,7 @@ def test_initial_pfsp_priorities_equal_a_hand_computation_from_the_payoff_matrix
 def test_the_refinement_ramps_smoothness_under_its_noise_after_the_last_round(tmp_path):
     cfg = load_league_config("quick", "pfsp", [*TINY, "train.refine.randomization=0.5"])
     run = LeagueRun(cfg, tmp_path)
-    run.sides = {
-        r: Side(r, WinRates(cfg.league, r), Plateau(5, 0.01, 1)) for r in ("pursuer", "evader")
-    }
+    run.sides = _fresh_sides(cfg)
     r = cfg.train.refine
     smooth = cfg.train.env.reward.smooth
     assert not run.refining and float(run.values().smooth_weight) == np.float32(smooth)
@@ -561,9 +568,7 @@ def test_the_league_pinned_share_replaces_the_curriculum_s_in_the_rounds_only(tm
     sets = [*TINY, "train.curriculum.pinned_share=0.1"]
     cfg = load_league_config("quick", "pfsp", [*sets, "league.pinned_share=0.3"])
     run = LeagueRun(cfg, tmp_path / "on")
-    run.sides = {
-        r: Side(r, WinRates(cfg.league, r), Plateau(5, 0.01, 1)) for r in ("pursuer", "evader")
-    }
+    run.sides = _fresh_sides(cfg)
     assert float(run.values().pinned_share) == np.float32(0.3)
     run.round = cfg.rounds
     assert run.refining and float(run.values().pinned_share) == np.float32(0.3)
@@ -575,18 +580,8 @@ def test_the_league_pinned_share_replaces_the_curriculum_s_in_the_rounds_only(tm
 def test_the_exit_bonus_goes_to_the_evader_exploiter_s_arenas_only():
     """`league.exploiter_exit_bonus` builds the evader exploiter's trainer on arenas that pay
     it; the main learners keep the game's reward, and a pursuer exploiter never gets it."""
-    from agilepe.league.strategy import SplitArenas
-
     sets = [*TINY, "league.exploiter=both", "league.exploiter_exit_bonus=50"]
-    cfg = load_league_config("quick", "pfsp", sets)
-    env = PursuitEvasion(cfg.train.env)
-    split = SplitArenas(cfg, env, prioritized=True)
-    dims = (env.obs_dim, env.global_state_dim, 4, cfg.train.net, split.ppo, 4)
-    warm = {
-        r: ppo.init_train_state(jax.random.PRNGKey(i), *dims)
-        for i, r in enumerate(("pursuer", "evader"))
-    }
-    split.build(jax.random.PRNGKey(9), warm)
+    env, split, _ = _built_split(load_league_config("quick", "pfsp", sets), True)
     assert split.exploiters["evader"].env.cfg.reward.exit_bonus == 50.0
     assert split.exploiters["pursuer"].env is env
     assert all(t.env is env for t in split.trainers.values())
